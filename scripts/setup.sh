@@ -1,0 +1,33 @@
+#!/usr/bin/env bash
+# One-time set-up on a fresh machine: Debian packages (when root), a virtual environment in .venv,
+# the CPU build of torch and geotok with all extras. Safe to run again: it only installs what is missing.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+
+APT_PACKAGES=(gfortran libegl1 libgl1 libegl-mesa0 libgl1-mesa-dri libusb-1.0-0)
+if command -v apt-get >/dev/null 2>&1 && [[ $(id -u) -eq 0 ]]; then
+  missing=()
+  for p in "${APT_PACKAGES[@]}"; do dpkg -s "$p" >/dev/null 2>&1 || missing+=("$p"); done
+  if ((${#missing[@]})); then
+    echo "[setup] apt-get install ${missing[*]}"
+    apt-get update -qq
+    DEBIAN_FRONTEND=noninteractive apt-get install -y -qq "${missing[@]}" >/dev/null
+  fi
+else
+  echo "[setup] not root or no apt-get: make sure these are installed: ${APT_PACKAGES[*]}"
+fi
+
+PYTHON=${PYTHON:-python3}
+if [[ ! -x .venv/bin/python ]]; then
+  echo "[setup] creating .venv"
+  "$PYTHON" -m venv .venv
+fi
+stamp=.venv/.geotok-installed
+if [[ ! -f $stamp || pyproject.toml -nt $stamp ]]; then
+  .venv/bin/python -m pip install -q --upgrade pip
+  # The CPU wheel first, so that torch>=2.1 below is already satisfied (no multi-GB CUDA build).
+  .venv/bin/python -m pip install -q "torch==${GEOTOK_TORCH_VERSION:-2.13.0}"
+  .venv/bin/python -m pip install -q -e ".[raven,sim,viz,test,docs]"
+  touch "$stamp"
+fi
+echo "[setup] ready: $(.venv/bin/python -c 'import torch, geotok; print("torch", torch.__version__, "geotok", geotok.__version__)')"
