@@ -1,0 +1,115 @@
+"""GTAttention forward+backward against plain multi-head scaled-dot-product attention.
+
+Both modules have the same batch, heads, tokens, head width and identical ``nn.Linear`` q/k/v/out
+projections (the plain module copies GTAttention's weights); the only difference is GTA's work:
+moving q/k/v to the world frame with each token's pose, folding the distance term into an extra
+q/k channel, padding to a multiple of 8, and bringing the outputs back to each query's frame.
+Timings are medians over interleaved repeats measured in one process; the script prints the
+ratio GTA / plain per token count.
+
+Run from the repository root::
+
+    PYTHONPATH=. python benchmarks/gta_attention.py            # defaults: 2 threads, 64s+64v+64p, 8 heads
+    PYTHONPATH=. python benchmarks/gta_attention.py --sizes 64 256 --repeats 5 --batch 8
+"""
+
+from __future__ import annotations
+
+import argparse
+import statistics
+import time
+
+import torch
+import torch.nn.functional as F
+from torch import nn
+
+from geotok.features import FeatureType
+from geotok.groups import SE3
+from geotok.nn import GTAttention
+from geotok.tokens import GeometricTokens
+
+
+class PlainAttention(nn.Module):
+    """Standard multi-head attention with separate q/k/v/out projections, one SDPA call."""
+
+    def __init__(self, dim: int, num_heads: int, head_dim: int) -> None:
+        super().__init__()
+        self.num_heads, self.head_dim = num_heads, head_dim
+        inner = num_heads * head_dim
+        self.q_proj = nn.Linear(dim, inner)
+        self.k_proj = nn.Linear(dim, inner)
+        self.v_proj = nn.Linear(dim, inner)
+        self.out_proj = nn.Linear(inner, dim)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        b, n, _ = x.shape
+        h, d = self.num_heads, self.head_dim
+        q = self.q_proj(x).view(b, n, h, d).transpose(1, 2)
+        k = self.k_proj(x).view(b, n, h, d).transpose(1, 2)
+        v = self.v_proj(x).view(b, n, h, d).transpose(1, 2)
+        o = F.scaled_dot_product_attention(q, k, v)
+        return self.out_proj(o.transpose(1, 2).reshape(b, n, h * d))
+
+
+def _time(fn, repeats: int) -> list[float]:
+    out = []
+    for _ in range(repeats):
+        start = time.perf_counter()
+        fn()
+        out.append(time.perf_counter() - start)
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 1024], help="token counts N")
+    parser.add_argument("--batch", type=int, default=16, help="batch size B")
+    parser.add_argument("--feature-type", default="64s+64v+64p", help="token feature type")
+    parser.add_argument("--heads", type=int, default=8)
+    parser.add_argument("--point-similarity", default="distance", choices=["distance", "dot"])
+    parser.add_argument("--repeats", type=int, default=7, help="timed repeats per module (interleaved)")
+    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=2)
+    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    args = parser.parse_args()
+
+    torch.set_num_threads(args.threads)
+    torch.manual_seed(0)
+    dtype = getattr(torch, args.dtype)
+    ft = FeatureType.parse(args.feature_type)
+    gta = GTAttention(ft, num_heads=args.heads, point_similarity=args.point_similarity).to(dtype)
+    plain = PlainAttention(ft.dim, args.heads, gta.head_type.dim).to(dtype)
+    plain.load_state_dict({k: v for k, v in gta.state_dict().items() if k != "log_distance_scale"})
+    print(
+        f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.dtype}, B={args.batch}, "
+        f"type {ft} (dim {ft.dim}), {args.heads} heads of {gta.head_type} (width {gta.head_type.dim}), "
+        f"point_similarity={args.point_similarity}, forward+backward, median of {args.repeats}"
+    )
+    print(f"{'N':>6} {'plain ms':>10} {'GTA ms':>10} {'ratio':>7}")
+    for n in args.sizes:
+        x = torch.randn(args.batch, n, ft.dim, dtype=dtype)
+        poses = SE3.random((args.batch, n), translation_scale=2.0, dtype=dtype)
+        tokens = GeometricTokens(x, poses, ft)
+
+        def run_gta() -> None:
+            gta.zero_grad(set_to_none=True)
+            gta(tokens).features.sum().backward()
+
+        def run_plain() -> None:
+            plain.zero_grad(set_to_none=True)
+            plain(x).sum().backward()
+
+        for _ in range(args.warmup):
+            run_plain()
+            run_gta()
+        t_plain: list[float] = []
+        t_gta: list[float] = []
+        for _ in range(args.repeats):  # interleaved, so load from other processes hits both alike
+            t_plain += _time(run_plain, 1)
+            t_gta += _time(run_gta, 1)
+        mp, mg = statistics.median(t_plain), statistics.median(t_gta)
+        print(f"{n:>6} {mp * 1e3:>10.1f} {mg * 1e3:>10.1f} {mg / mp:>7.2f}", flush=True)
+
+
+if __name__ == "__main__":
+    main()

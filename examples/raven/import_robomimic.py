@@ -1,0 +1,59 @@
+"""Convert robomimic / MimicGen HDF5 demonstrations into a RAVEN episode dataset.
+
+The source files store no camera parameters: the demonstrations are replayed in robosuite from
+their MuJoCo states, the requested cameras are re-rendered with their per-step intrinsics and
+extrinsics, and the OSC delta commands become absolute end-effector targets
+(see :mod:`raven.data.robomimic_import`).
+
+Example::
+
+    MUJOCO_GL=egl python examples/raven/import_robomimic.py --input lift/ph/image.hdf5 --out data/lift_ph \\
+        --cameras agentview robot0_eye_in_hand --height 84 --width 84 --max-episodes 50
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+os.environ.setdefault("MUJOCO_GL", "egl")
+if os.environ["MUJOCO_GL"] == "egl":
+    os.environ.setdefault("PYOPENGL_PLATFORM", "egl")
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--input", required=True, help="robomimic / MimicGen .hdf5 file")
+    parser.add_argument("--out", required=True, help="RAVEN dataset directory (created, or appended to)")
+    parser.add_argument("--cameras", nargs="+", default=["agentview", "robot0_eye_in_hand"], help="cameras to render")
+    parser.add_argument("--height", type=int, default=84)
+    parser.add_argument("--width", type=int, default=84)
+    parser.add_argument("--max-episodes", type=int, default=None, help="convert at most N demonstrations")
+    parser.add_argument("--filter-key", default=None, help="only the demos of mask/<key> (e.g. train, valid)")
+    parser.add_argument("--compression", choices=["gzip", "lzf", "none"], default="gzip")
+    parser.add_argument("--no-progress", action="store_true")
+    args = parser.parse_args(argv)
+
+    from raven.data.robomimic_import import import_robomimic
+
+    summary = import_robomimic(
+        args.input,
+        args.out,
+        cameras=args.cameras,
+        height=args.height,
+        width=args.width,
+        max_episodes=args.max_episodes,
+        filter_key=args.filter_key,
+        compression=None if args.compression == "none" else args.compression,
+        progress=not args.no_progress,
+    )
+    ok = sum(bool(r["success"]) for r in summary["reports"])
+    print(f"wrote {len(summary['episodes'])} episodes to {args.out} ({ok} successful at their final state)")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

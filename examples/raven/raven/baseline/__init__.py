@@ -1,0 +1,1 @@
+"""Baselines trained and evaluated through the same scripts as RAVEN (``--policy diffpo``)."""

@@ -1,0 +1,181 @@
+"""Checkpoints: weights in safetensors, the config as JSON, all written atomically.
+
+A checkpoint is a directory ``runs/<name>/checkpoints/step_XXXXXXXX/`` holding
+
+- ``model.safetensors``: the weights to deploy (the EMA weights when EMA is on), including the
+  normalization statistics (they are buffers of :class:`raven.normalize.Normalizer`);
+- ``config.json``: the full :class:`raven.config.Config` (architecture and data description);
+- ``train_weights.safetensors`` and ``training_state.pt``: what resuming needs (raw weights,
+  optimizer, scheduler, EMA, RNG states, step); written by :mod:`raven.training`.
+
+The directory is assembled under a temporary name and renamed into place, then
+``checkpoints/latest.json`` is replaced atomically: a crash leaves the previous checkpoint intact
+and never a half-written one under a final name. No pickles are needed to deploy a policy.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import tempfile
+from pathlib import Path
+from typing import Callable, Mapping
+
+import torch
+from torch import Tensor
+
+from raven.config import Config
+
+__all__ = [
+    "MODEL_FILE",
+    "CONFIG_FILE",
+    "atomic_write_bytes",
+    "write_checkpoint_dir",
+    "latest_checkpoint",
+    "list_checkpoints",
+    "save_model",
+    "load_model",
+    "load_policy",
+]
+
+MODEL_FILE = "model.safetensors"
+CONFIG_FILE = "config.json"
+LATEST_FILE = "latest.json"
+
+
+def _fsync_dir(path: Path) -> None:
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:  # pragma: no cover - platforms without directory fds
+        return
+    try:
+        os.fsync(fd)
+    finally:
+        os.close(fd)
+
+
+def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
+    """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, ``os.replace``)."""
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(fd, "wb") as f:
+            f.write(data)
+            f.flush()
+            os.fsync(f.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        if os.path.exists(tmp):
+            os.unlink(tmp)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _state_to_cpu(state: Mapping[str, Tensor]) -> dict[str, Tensor]:
+    return {k: v.detach().to("cpu").contiguous() for k, v in state.items()}
+
+
+def _safetensors_bytes(state: Mapping[str, Tensor], metadata: dict[str, str] | None = None) -> bytes:
+    from safetensors.torch import save
+
+    return save(_state_to_cpu(state), metadata=metadata)
+
+
+def write_checkpoint_dir(root: str | os.PathLike, step: int, write: Callable[[Path], None], keep: int = 0) -> Path:
+    """Create ``root/step_XXXXXXXX`` atomically.
+
+    ``write(tmp_dir)`` fills a temporary directory (fsync its files); it is then renamed into place and
+    ``root/latest.json`` updated. With ``keep > 0`` only the newest ``keep`` checkpoints are kept.
+    """
+    root = Path(root)
+    root.mkdir(parents=True, exist_ok=True)
+    final = root / f"step_{int(step):08d}"
+    tmp = Path(tempfile.mkdtemp(prefix=f".{final.name}.", dir=root))
+    try:
+        write(tmp)
+        for p in tmp.iterdir():
+            with open(p, "rb") as f:
+                os.fsync(f.fileno())
+        _fsync_dir(tmp)
+        if final.exists():  # re-saving the same step: move the old one out of the way first
+            trash = Path(tempfile.mkdtemp(prefix=f".old_{final.name}.", dir=root))
+            os.replace(final, trash / final.name)
+            os.replace(tmp, final)
+            shutil.rmtree(trash, ignore_errors=True)
+        else:
+            os.replace(tmp, final)
+        _fsync_dir(root)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    atomic_write_bytes(root / LATEST_FILE, json.dumps({"step": int(step), "path": final.name}).encode())
+    if keep > 0:
+        for old in list_checkpoints(root)[:-keep]:
+            shutil.rmtree(old, ignore_errors=True)
+    return final
+
+
+def list_checkpoints(root: str | os.PathLike) -> list[Path]:
+    """Complete checkpoint directories under ``root``, oldest first."""
+    root = Path(root)
+    if not root.is_dir():
+        return []
+    found = [p for p in root.glob("step_*") if p.is_dir() and (p / MODEL_FILE).is_file() and (p / CONFIG_FILE).is_file()]
+    return sorted(found, key=lambda p: int(p.name.split("_")[1]))
+
+
+def latest_checkpoint(path: str | os.PathLike) -> Path | None:
+    """The newest checkpoint under a run directory, a ``checkpoints`` directory, or ``path`` itself."""
+    path = Path(path)
+    if (path / MODEL_FILE).is_file():
+        return path
+    root = path / "checkpoints" if (path / "checkpoints").is_dir() else path
+    latest = root / LATEST_FILE
+    if latest.is_file():
+        try:
+            candidate = root / json.loads(latest.read_text())["path"]
+            if (candidate / MODEL_FILE).is_file():
+                return candidate
+        except (ValueError, KeyError):
+            pass
+    found = list_checkpoints(root)
+    return found[-1] if found else None
+
+
+def save_model(directory: str | os.PathLike, state_dict: Mapping[str, Tensor], config: Config) -> None:
+    """Write ``model.safetensors`` and ``config.json`` into ``directory`` (each atomically)."""
+    directory = Path(directory)
+    atomic_write_bytes(directory / MODEL_FILE, _safetensors_bytes(state_dict, {"format": "raven"}))
+    atomic_write_bytes(directory / CONFIG_FILE, config.to_json().encode())
+
+
+def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", dtype: torch.dtype | None = None):
+    """Rebuild a :class:`raven.model.RavenModel` from a checkpoint (or run) directory.
+
+    Returns:
+        ``(model, config)``, the model in eval mode on ``device``.
+    """
+    from safetensors.torch import load_file
+
+    from raven.model import RavenModel
+
+    ckpt = latest_checkpoint(path)
+    if ckpt is None:
+        raise ValueError(f"path: no checkpoint ({MODEL_FILE} + {CONFIG_FILE}) under {os.fspath(path)!r}")
+    config = Config.from_json((ckpt / CONFIG_FILE).read_text())
+    config.model.pretrained_backbone = None  # the checkpoint has the weights
+    model = RavenModel(config)
+    model.load_state_dict(load_file(str(ckpt / MODEL_FILE)))
+    if dtype is not None:
+        model = model.to(dtype)
+    return model.to(device).eval(), config
+
+
+def load_policy(path: str | os.PathLike, *, device: str | torch.device = "cpu", **policy_kwargs):
+    """A ready :class:`raven.policy.RavenPolicy` from a checkpoint or run directory (newest checkpoint)."""
+    from raven.policy import RavenPolicy
+
+    model, config = load_model(path, device=device)
+    return RavenPolicy(model, config, device=device, **policy_kwargs)

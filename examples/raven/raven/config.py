@@ -1,0 +1,298 @@
+"""Configuration: plain dataclasses, named presets, command-line overrides, JSON round trip.
+
+Two presets:
+
+``paper``
+    The RAVEN paper's setting for a GPU (appendix C): ResNet-18 (GroupNorm, no max-pool), 84 -> 76
+    crop (5 x 5 cells per camera), 64 scalar + 64 vector + 64 point channels, 8 heads, 2 encoder
+    blocks, 4 decoder blocks, 2 observation steps, 16 action steps (8 executed), flow matching with
+    10 exponential steps (scale 4), time-embedding scale 20, loss weights 10 / 10 / 1; batch 64,
+    AdamW (lr 1e-4, betas (0.95, 0.999), weight decay 1e-6), cosine schedule with 500 warm-up
+    steps, EMA (power 0.75, max 0.9999), as in Diffusion Policy.
+``cpu-small``
+    Same architecture, scaled to learn within minutes on a 2-core CPU: a narrow one-block-per-stage
+    ResNet, 16s+16v+16p channels, 4 heads, 1 encoder and 2 decoder blocks, batch 32, lr 1e-3.
+
+Overrides: ``--section.field value`` or ``section.field=value`` (``--train.lr 3e-4``,
+``model.num_heads=4``, ``--model.backbone_widths 32,64,128,128``, ``--train.ema false``).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Sequence
+
+__all__ = [
+    "ModelConfig",
+    "FlowConfig",
+    "DataConfig",
+    "TrainConfig",
+    "Config",
+    "PRESETS",
+    "preset",
+    "apply_overrides",
+    "parse_overrides",
+]
+
+
+@dataclass
+class ModelConfig:
+    """Network architecture. The ``cameras``/``robots`` fields describe the data and are filled
+    from the dataset by ``train.py``."""
+
+    backbone_widths: tuple[int, ...] = (64, 128, 256, 512)
+    backbone_blocks: tuple[int, ...] = (2, 2, 2, 2)
+    pretrained_backbone: str | None = None  # path to torchvision-format weights, or "torchvision"
+    feature_type: str = "64s+64v+64p"
+    num_heads: int = 8
+    encoder_blocks: int = 2
+    decoder_blocks: int = 4
+    ffn_multiplier: int = 4  # feed-forward hidden width = ffn_multiplier * feature dim
+    dropout: float = 0.0
+    n_obs_steps: int = 2
+    horizon: int = 16
+    n_action_steps: int = 8
+    crop_size: int = 76
+    time_embedding_dim: int = 64
+    time_embedding_scale: float = 20.0
+    # data description (from the dataset)
+    cameras: tuple[str, ...] = ()
+    camera_models: tuple[str, ...] = ()
+    robots: tuple[str, ...] = ()
+    gripper_dims: tuple[int, ...] = ()
+
+
+@dataclass
+class FlowConfig:
+    """Flow matching (appendix C / PointFlowMatch)."""
+
+    num_steps: int = 10
+    schedule: str = "exp"
+    exp_scale: float = 4.0
+    noise_scale: float = 1.0
+    translation_weight: float = 10.0
+    rotation_weight: float = 10.0
+    gripper_weight: float = 1.0
+    mask_padded_actions: bool = False  # Diffusion Policy trains on the repeated border actions too
+
+
+@dataclass
+class DataConfig:
+    """Where the demonstrations are and how they are sampled."""
+
+    dataset: str = ""
+    val_fraction: float = 0.1
+    num_workers: int = 0
+    max_episodes: int = 0  # 0 = all
+    resize: int = 0  # > 0: resize frames to resize x resize before cropping (intrinsics follow)
+    stats_samples: int = 4096  # samples used to estimate the normalization statistics
+
+
+@dataclass
+class TrainConfig:
+    """Optimisation, EMA, logging and checkpoints."""
+
+    steps: int = 50_000
+    batch_size: int = 64
+    lr: float = 1e-4
+    betas: tuple[float, ...] = (0.95, 0.999)
+    weight_decay: float = 1e-6
+    warmup_steps: int = 500
+    grad_clip: float = 0.0  # 0 = off
+    ema: bool = True
+    ema_power: float = 0.75
+    ema_max_decay: float = 0.9999
+    ema_decay: float = 0.0  # > 0: a fixed decay instead of the power schedule
+    log_every: int = 50
+    val_every: int = 1000
+    val_batches: int = 8
+    checkpoint_every: int = 5000
+    keep_checkpoints: int = 3
+    seed: int = 0
+    device: str = "auto"  # auto | cpu | cuda | cuda:N
+    run_name: str = ""
+    runs_dir: str = "runs"
+    resume: bool = True
+    progress: bool = True
+    threads: int = 0  # torch.set_num_threads on CPU; 0 = leave as is
+
+
+@dataclass
+class Config:
+    """Everything a training run needs (saved next to every checkpoint as ``config.json``)."""
+
+    preset: str = "paper"
+    model: ModelConfig = field(default_factory=ModelConfig)
+    flow: FlowConfig = field(default_factory=FlowConfig)
+    data: DataConfig = field(default_factory=DataConfig)
+    train: TrainConfig = field(default_factory=TrainConfig)
+
+    def to_dict(self) -> dict[str, Any]:
+        """Plain JSON-compatible dictionary."""
+        return dataclasses.asdict(self)
+
+    def to_json(self, indent: int = 2) -> str:
+        return json.dumps(self.to_dict(), indent=indent, sort_keys=True)
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> "Config":
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        if not isinstance(data, dict):
+            raise TypeError(f"data: expected a dict, got {type(data).__name__}")
+        kwargs: dict[str, Any] = {}
+        for f in dataclasses.fields(cls):
+            if f.name not in data:
+                continue
+            value = data[f.name]
+            if f.name == "preset":
+                kwargs[f.name] = str(value)
+            else:
+                kwargs[f.name] = _section_from_dict(_SECTIONS[f.name], value, f.name)
+        unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
+        if unknown:
+            raise ValueError(f"data: unknown config sections {sorted(unknown)}")
+        return cls(**kwargs)
+
+    @classmethod
+    def from_json(cls, text: str) -> "Config":
+        return cls.from_dict(json.loads(text))
+
+
+_SECTIONS = {"model": ModelConfig, "flow": FlowConfig, "data": DataConfig, "train": TrainConfig}
+
+
+def _section_from_dict(section_cls: type, data: dict[str, Any], name: str) -> Any:
+    if not isinstance(data, dict):
+        raise TypeError(f"{name}: expected a dict, got {type(data).__name__}")
+    hints = typing.get_type_hints(section_cls)
+    names = {f.name for f in dataclasses.fields(section_cls)}
+    unknown = set(data) - names
+    if unknown:
+        raise ValueError(f"{name}: unknown fields {sorted(unknown)} (known: {sorted(names)})")
+    return section_cls(**{k: _coerce(hints[k], v, f"{name}.{k}") for k, v in data.items()})
+
+
+def _coerce(tp: Any, value: Any, name: str) -> Any:
+    """Convert ``value`` (a JSON value or a command-line string) to the annotated type ``tp``."""
+    origin, args = typing.get_origin(tp), typing.get_args(tp)
+    if origin is typing.Union or origin is types.UnionType:
+        if value is None or (isinstance(value, str) and value.lower() in ("none", "null", "")):
+            if type(None) in args:
+                return None
+        inner = [a for a in args if a is not type(None)]
+        return _coerce(inner[0], value, name)
+    if origin in (tuple, list) or tp in (tuple, list):
+        item = args[0] if args else str
+        if isinstance(value, str):
+            text = value.strip().strip("()[]")
+            parts = [p.strip() for p in text.split(",") if p.strip()]
+        elif isinstance(value, (list, tuple)):
+            parts = list(value)
+        else:
+            raise ValueError(f"{name}: expected a comma-separated list, got {value!r}")
+        return tuple(_coerce(item, p, name) for p in parts)
+    if tp is bool:
+        if isinstance(value, bool):
+            return value
+        if isinstance(value, str) and value.lower() in ("1", "true", "yes", "on"):
+            return True
+        if isinstance(value, str) and value.lower() in ("0", "false", "no", "off"):
+            return False
+        raise ValueError(f"{name}: expected true/false, got {value!r}")
+    if tp is int:
+        try:
+            if isinstance(value, float) and not value.is_integer():
+                raise ValueError
+            return int(float(value)) if isinstance(value, str) and "e" in value.lower() else int(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected an integer, got {value!r}") from None
+    if tp is float:
+        try:
+            return float(value)
+        except (TypeError, ValueError):
+            raise ValueError(f"{name}: expected a number, got {value!r}") from None
+    if tp is str:
+        return str(value)
+    return value
+
+
+def _paper() -> Config:
+    return Config(preset="paper")
+
+
+def _cpu_small() -> Config:
+    cfg = Config(preset="cpu-small")
+    cfg.model.backbone_widths = (16, 32, 64, 64)
+    cfg.model.backbone_blocks = (1, 1, 1, 1)
+    cfg.model.feature_type = "16s+16v+16p"
+    cfg.model.num_heads = 4
+    cfg.model.encoder_blocks = 1
+    cfg.model.decoder_blocks = 2
+    cfg.model.time_embedding_dim = 32
+    cfg.model.ffn_multiplier = 2
+    cfg.train.batch_size = 32
+    cfg.train.lr = 1e-3
+    cfg.train.warmup_steps = 50
+    cfg.train.steps = 2000
+    cfg.train.log_every = 20
+    cfg.train.val_every = 200
+    cfg.train.val_batches = 4
+    cfg.train.checkpoint_every = 500
+    cfg.train.ema_max_decay = 0.999
+    cfg.data.stats_samples = 1024
+    return cfg
+
+
+PRESETS = {"paper": _paper, "cpu-small": _cpu_small}
+
+
+def preset(name: str) -> Config:
+    """A fresh :class:`Config` of the named preset (``"paper"`` or ``"cpu-small"``)."""
+    if name not in PRESETS:
+        raise ValueError(f"name: unknown preset {name!r}; expected one of {sorted(PRESETS)}")
+    return PRESETS[name]()
+
+
+def parse_overrides(args: Sequence[str]) -> list[tuple[str, str]]:
+    """``["--train.lr", "3e-4", "model.num_heads=4"]`` -> ``[("train.lr", "3e-4"), ("model.num_heads", "4")]``."""
+    out: list[tuple[str, str]] = []
+    args = list(args)
+    i = 0
+    while i < len(args):
+        arg = args[i]
+        key = arg[2:] if arg.startswith("--") else arg
+        if "=" in key:
+            k, v = key.split("=", 1)
+            out.append((k, v))
+            i += 1
+        elif arg.startswith("--"):
+            if i + 1 >= len(args):
+                raise ValueError(f"args: override {arg!r} has no value")
+            out.append((key, args[i + 1]))
+            i += 2
+        else:
+            raise ValueError(f"args: expected '--section.field value' or 'section.field=value', got {arg!r}")
+    return out
+
+
+def apply_overrides(cfg: Config, overrides: Sequence[str] | Sequence[tuple[str, str]]) -> Config:
+    """Apply overrides in place (and return ``cfg``). Unknown keys raise ``ValueError``."""
+    pairs = [o for o in overrides if isinstance(o, tuple)]
+    if len(pairs) != len(overrides):
+        pairs = parse_overrides([o for o in overrides])  # type: ignore[misc]
+    for key, value in pairs:
+        key = key.replace("-", "_")
+        section_name, _, field_name = key.partition(".")
+        if section_name not in _SECTIONS or not field_name:
+            raise ValueError(f"overrides: unknown key {key!r}; expected section.field with section in {sorted(_SECTIONS)}")
+        section = getattr(cfg, section_name)
+        hints = typing.get_type_hints(type(section))
+        if field_name not in hints:
+            known = sorted(f.name for f in dataclasses.fields(section))
+            raise ValueError(f"overrides: unknown field {key!r}; {section_name} has {known}")
+        setattr(section, field_name, _coerce(hints[field_name], value, key))
+    return cfg

@@ -1,0 +1,111 @@
+"""The relative action decoder (section 4.2): the flow-matching velocity field.
+
+For every arm ``a`` and action step ``k`` there is one *action token*:
+
+- its **pose** is arm ``a``'s current end-effector pose ``P_t`` (all ``Ta`` tokens of an arm share it);
+- its **features** are canonical, made from the noisy relative action ``x_t[a, k]`` (10 numbers,
+  already in ``P_t``'s frame), the flow time ``t`` (a :class:`geotok.nn.SinusoidalTimeEmbedding`
+  with scale 20, then an MLP), a learned per-step embedding and a learned per-arm embedding.
+
+The tokens are ordered time-major (``k * A + a``) and pass through a
+:class:`geotok.nn.GeometricTransformerDecoder`: causal self-attention among the action tokens
+(step ``k`` sees steps ``<= k``), cross-attention to the encoder's scene tokens, feed-forward.
+A final linear map of each token's canonical features gives the velocity (10 numbers per arm
+and step), expressed in ``P_t``'s frame like the actions themselves. Because the inputs are
+relative (invariant) and the tokens are posed at ``P_t``, the velocity is invariant under a
+global motion of the scene and the robot.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from geotok import FeatureType, GeometricTokens
+from geotok.groups import SE3
+from geotok.nn import GeometricTransformerDecoder, SinusoidalTimeEmbedding
+
+from raven.actions import ACTION_DIM
+
+__all__ = ["RelativeActionDecoder"]
+
+
+class RelativeActionDecoder(nn.Module):
+    """Velocity field ``v(x_t, t | scene tokens)`` for the relative action trajectories of all arms.
+
+    Args:
+        feature_type: token feature type (the encoder's).
+        num_arms: ``A``.
+        horizon: ``Ta`` (16).
+        num_blocks: decoder blocks (4 in the paper).
+        num_heads: attention heads.
+        time_embedding_dim: width of the sinusoidal embedding.
+        time_embedding_scale: ``t`` is multiplied by this before the embedding (20).
+        ffn_multiplier, dropout: of the transformer.
+    """
+
+    def __init__(
+        self,
+        feature_type: FeatureType | str,
+        *,
+        num_arms: int,
+        horizon: int = 16,
+        num_blocks: int = 4,
+        num_heads: int = 8,
+        time_embedding_dim: int = 64,
+        time_embedding_scale: float = 20.0,
+        ffn_multiplier: int = 2,
+        dropout: float = 0.0,
+    ) -> None:
+        super().__init__()
+        self.feature_type = FeatureType.parse(feature_type) if isinstance(feature_type, str) else feature_type
+        if num_arms < 1 or horizon < 1:
+            raise ValueError(f"num_arms, horizon: expected positive integers, got {num_arms}, {horizon}")
+        self.num_arms, self.horizon = int(num_arms), int(horizon)
+        dim, scalars = self.feature_type.dim, self.feature_type.scalars
+        self.time_embedding = SinusoidalTimeEmbedding(time_embedding_dim, scale=time_embedding_scale)
+        hidden = max(dim, 2 * time_embedding_dim)
+        self.time_mlp = nn.Sequential(nn.Linear(time_embedding_dim, hidden), nn.GELU(), nn.Linear(hidden, hidden))
+        self.action_in = nn.Linear(ACTION_DIM, hidden)
+        self.input_mlp = nn.Sequential(nn.GELU(), nn.Linear(hidden, dim))
+        self.step_embedding = nn.Parameter(0.02 * torch.randn(self.horizon, scalars))
+        self.arm_embedding = nn.Parameter(0.02 * torch.randn(self.num_arms, scalars))
+        self.transformer = GeometricTransformerDecoder(
+            self.feature_type,
+            num_layers=num_blocks,
+            num_heads=num_heads,
+            hidden_dim=ffn_multiplier * self.feature_type.dim,
+            dropout=dropout,
+            causal=True,
+        )
+        self.head = nn.Linear(dim, ACTION_DIM)
+
+    def action_tokens(self, x_t: Tensor, t: Tensor, eef_pose: SE3) -> GeometricTokens:
+        """The ``A * Ta`` action tokens, time-major, posed at each arm's end effector.
+
+        Args:
+            x_t: ``(B, A, Ta, 10)`` noisy normalized relative actions.
+            t: ``(B,)`` flow time in ``[0, 1]``.
+            eef_pose: ``SE3 (B, A)`` current end-effector poses.
+        """
+        B, A, Ta, D = x_t.shape
+        if (A, Ta, D) != (self.num_arms, self.horizon, ACTION_DIM):
+            raise ValueError(f"x_t: expected (B, {self.num_arms}, {self.horizon}, {ACTION_DIM}), got {tuple(x_t.shape)}")
+        if t.shape != (B,):
+            raise ValueError(f"t: expected shape ({B},), got {tuple(t.shape)}")
+        time = self.time_mlp(self.time_embedding(t))  # (B, hidden)
+        h = self.action_in(x_t) + time[:, None, None, :]
+        f = self.input_mlp(h)  # (B, A, Ta, C)
+        s = self.feature_type.scalars
+        scal = f[..., :s] + self.step_embedding[None, None] + self.arm_embedding[None, :, None]
+        f = torch.cat([scal, f[..., s:]], -1)
+        f = f.transpose(1, 2).reshape(B, Ta * A, -1)  # time-major
+        poses = eef_pose.unsqueeze(1).expand(B, Ta, A).reshape(B, Ta * A)
+        return GeometricTokens(f, poses, self.feature_type)
+
+    def forward(self, x_t: Tensor, t: Tensor, eef_pose: SE3, scene: GeometricTokens) -> Tensor:
+        """Velocity ``(B, A, Ta, 10)`` (normalized action units, end-effector frames)."""
+        tokens = self.transformer(self.action_tokens(x_t, t, eef_pose), scene, causal=True)
+        B = x_t.shape[0]
+        v = self.head(tokens.features)  # (B, Ta*A, 10)
+        return v.reshape(B, self.horizon, self.num_arms, ACTION_DIM).transpose(1, 2)

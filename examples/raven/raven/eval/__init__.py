@@ -1,0 +1,1 @@
+"""Closed-loop evaluation: seeded rollouts, success rates with confidence intervals, videos."""

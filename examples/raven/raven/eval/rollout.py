@@ -1,0 +1,222 @@
+"""Seeded closed-loop rollouts of a policy in the robosuite environments, in parallel worker processes.
+
+One episode: ``env.reset(seed)``, ``policy.reset()``, then ``policy.select_action(obs)`` / ``env.step`` until the
+task succeeds or the step limit is reached. Success is "the task was solved at some step" (Diffusion Policy's
+max-reward protocol). Episode ``i`` uses seed ``base_seed + i``, so two policies meet the same initial states.
+Optional perturbations (composable): the agent-view camera orbited at every reset (viewpoint perturbation) and
+the whole world expressed in a random frame (world-frame change).
+"""
+
+from __future__ import annotations
+
+import importlib
+import multiprocessing as mp
+import os
+import queue as queue_lib
+import time
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+__all__ = ["EvalSettings", "EpisodeResult", "run_episode", "evaluate", "load_policy_from_checkpoint"]
+
+
+@dataclass
+class EvalSettings:
+    """What to evaluate and how.
+
+    Attributes:
+        checkpoint: checkpoint or run directory.
+        task: task name (see :mod:`raven.sim.tasks`).
+        episodes: number of rollouts.
+        base_seed: episode ``i`` starts from seed ``base_seed + i`` (Diffusion Policy uses 100000+).
+        max_steps: step limit; ``None`` takes the task's horizon.
+        robots: robot name(s).
+        cameras: observed cameras (``None``: the policy's training cameras, else the task defaults).
+        height, width: rendered image size (must match what the policy was trained on before its crop).
+        workers: parallel processes.
+        viewpoint: orbit the agent-view camera at every reset (+-40 deg yaw, +-20 deg pitch).
+        world_frame: express observations/actions in a random world frame drawn at every reset.
+        videos: how many of the first episodes to record.
+        video_dir: where videos go.
+        device: torch device of the policy.
+    """
+
+    checkpoint: str
+    task: str = "Lift"
+    episodes: int = 50
+    base_seed: int = 100_000
+    max_steps: int | None = None
+    robots: str | list[str] = "Panda"
+    cameras: list[str] | None = None
+    height: int = 84
+    width: int = 84
+    workers: int = 1
+    viewpoint: bool = False
+    world_frame: bool = False
+    videos: int = 0
+    video_dir: str | None = None
+    device: str = "cpu"
+    policy_loader: str = "raven.eval.rollout:load_policy_from_checkpoint"
+
+
+@dataclass
+class EpisodeResult:
+    seed: int
+    success: bool
+    steps: int
+    seconds: float
+    video: str | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def load_policy_from_checkpoint(path: str, device: str = "cpu") -> Any:
+    """Load RAVEN or the Diffusion Policy baseline, whichever the checkpoint's config names."""
+    from raven.checkpoint import load_policy
+
+    return load_policy(path, device=device)
+
+
+def _resolve(spec: str) -> Callable[..., Any]:
+    module, _, name = spec.partition(":")
+    return getattr(importlib.import_module(module), name)
+
+
+def _make_env(settings: EvalSettings, cameras: list[str] | None) -> Any:
+    from raven.sim.env import make
+
+    return make(settings.task, robots=settings.robots, cameras=cameras, height=settings.height, width=settings.width, render=True)
+
+
+def _policy_cameras(policy: Any) -> list[str] | None:
+    config = getattr(policy, "config", None)
+    names = getattr(getattr(config, "model", None), "camera_names", None) or getattr(getattr(config, "data", None), "cameras", None)
+    return list(names) if names else None
+
+
+def run_episode(
+    env: Any,
+    policy: Any,
+    seed: int,
+    max_steps: int,
+    *,
+    video_path: str | Path | None = None,
+    video_camera: str | None = None,
+    perturber: Any = None,
+) -> EpisodeResult:
+    """Roll out one seeded episode; optionally write a video with the predicted trajectory drawn in."""
+    from raven.eval.video import draw_trajectory, project_world_points, write_video
+
+    start = time.perf_counter()
+    rng = np.random.default_rng(seed)
+    if perturber is not None:
+        perturber(env, rng)
+    obs = env.reset(seed=seed)
+    policy.reset()
+    frames: list[np.ndarray] = []
+    success = False
+    steps = 0
+    for steps in range(1, max_steps + 1):
+        action = policy.select_action(obs)
+        if video_path is not None:
+            camera_name = video_camera or next(iter(obs["cameras"]))
+            camera = obs["cameras"][camera_name]
+            chunk = getattr(policy, "last_chunk", None)
+            image = camera["rgb"]
+            if chunk:
+                points = np.concatenate([arm["target_pos"] for arm in chunk.values()], axis=0)
+                pixels, visible = project_world_points(points, camera["intrinsics"], camera["extrinsics"])
+                image = draw_trajectory(image, pixels, visible, scale=4)
+            else:
+                image = np.repeat(np.repeat(image, 4, 0), 4, 1)
+            frames.append(image)
+        obs, _, _, info = env.step(action)
+        if info.get("success", False):
+            success = True
+            break
+    video = None
+    if video_path is not None and frames:
+        video = str(write_video(frames, video_path))
+    return EpisodeResult(seed=seed, success=success, steps=steps, seconds=time.perf_counter() - start, video=video)
+
+
+def _viewpoint_perturber() -> Callable[[Any, np.random.Generator], None]:
+    from raven.sim.viewpoint import CameraPerturber, ViewpointRange
+
+    state: dict[str, Any] = {}
+
+    def perturb(env: Any, rng: np.random.Generator) -> None:
+        if "p" not in state:
+            table = float(getattr(env.env, "table_offset", (0.0, 0.0, 0.8))[2])
+            state["p"] = CameraPerturber(env.sim, "agentview", ViewpointRange(), plane_height=table)
+        state["p"].perturb(env.sim, rng)
+
+    return perturb
+
+
+def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
+    os.environ.setdefault("MUJOCO_GL", "egl")
+    import torch
+
+    torch.set_num_threads(1)
+    policy = _resolve(settings.policy_loader)(settings.checkpoint, device=settings.device)
+    cameras = settings.cameras or _policy_cameras(policy)
+    env = _make_env(settings, cameras)
+    if settings.world_frame:
+        from raven.sim.world_frame import WorldFrameWrapper
+
+        env = WorldFrameWrapper(env, rng=np.random.default_rng(settings.base_seed + indices[0] if indices else 0))
+    perturber = _viewpoint_perturber() if settings.viewpoint else None
+    max_steps = settings.max_steps or env.horizon
+    try:
+        for i in indices:
+            video_path = None
+            if i < settings.videos and settings.video_dir:
+                video_path = Path(settings.video_dir) / f"episode_{i:03d}_seed{settings.base_seed + i}.mp4"
+            result = run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path, perturber=perturber)
+            results.put(("ok", i, asdict(result)))
+    except BaseException as exc:  # report, then let the parent fail loudly
+        results.put(("error", -1, f"{type(exc).__name__}: {exc}"))
+        raise
+    finally:
+        env.close()
+
+
+def evaluate(settings: EvalSettings, progress: bool = True) -> list[EpisodeResult]:
+    """Run ``settings.episodes`` seeded rollouts over ``settings.workers`` processes, in episode order."""
+    from tqdm import tqdm
+
+    if settings.episodes <= 0:
+        raise ValueError(f"episodes must be positive, got {settings.episodes}")
+    workers = max(1, min(settings.workers, settings.episodes))
+    shards = [list(range(w, settings.episodes, workers)) for w in range(workers)]
+    ctx = mp.get_context("spawn")
+    results = ctx.Queue()
+    procs = [ctx.Process(target=_worker, args=(settings, shard, results), daemon=True) for shard in shards]
+    for p in procs:
+        p.start()
+    collected: dict[int, EpisodeResult] = {}
+    bar = tqdm(total=settings.episodes, desc=f"eval {settings.task}", disable=not progress)
+    try:
+        while len(collected) < settings.episodes:
+            try:
+                kind, index, payload = results.get(timeout=5.0)
+            except queue_lib.Empty:
+                dead = [p for p in procs if not p.is_alive() and p.exitcode not in (0, None)]
+                if dead:
+                    raise RuntimeError(f"evaluation worker exited with code {dead[0].exitcode}")
+                continue
+            if kind == "error":
+                raise RuntimeError(f"evaluation worker failed: {payload}")
+            collected[index] = EpisodeResult(**payload)
+            bar.update(1)
+            bar.set_postfix(success=f"{sum(r.success for r in collected.values())}/{len(collected)}")
+    finally:
+        bar.close()
+        for p in procs:
+            p.join(timeout=30)
+            if p.is_alive():
+                p.terminate()
+    return [collected[i] for i in range(settings.episodes)]

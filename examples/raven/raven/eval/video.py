@@ -1,0 +1,61 @@
+"""Rollout videos with the predicted end-effector trajectory drawn into the camera image.
+
+The predicted absolute targets (world frame) are projected with the camera's own intrinsics and
+camera-to-world extrinsics, so the overlay is also a visual check of the camera parameters.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["project_world_points", "draw_trajectory", "write_video"]
+
+
+def project_world_points(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Pinhole projection of world points ``(N, 3)`` -> pixels ``(N, 2)`` and a visibility mask ``(N,)``.
+
+    ``extrinsics`` is camera-to-world (OpenCV); pixel centres sit at integer coordinates.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    rotation, origin = extrinsics[:3, :3], extrinsics[:3, 3]
+    cam = (points - origin) @ rotation  # R^T (x - t), row-vector form
+    in_front = cam[:, 2] > 1e-6
+    z = np.where(in_front, cam[:, 2], 1.0)
+    uvw = cam @ np.asarray(intrinsics, dtype=np.float64).T
+    return uvw[:, :2] / z[:, None], in_front
+
+
+def draw_trajectory(image: np.ndarray, pixels: np.ndarray, visible: np.ndarray, scale: int = 1) -> np.ndarray:
+    """Draw a polyline of dots (early steps green, late steps blue) on an upscaled copy of ``image (H, W, 3)``."""
+    import cv2
+
+    canvas = np.ascontiguousarray(np.repeat(np.repeat(image, scale, 0), scale, 1))
+    n = len(pixels)
+    points = [(int(round((u + 0.5) * scale - 0.5)), int(round((v + 0.5) * scale - 0.5))) for u, v in pixels]
+    for k in range(n):
+        if not visible[k]:
+            continue
+        colour = (0, int(255 * (1 - k / max(n - 1, 1))), int(255 * k / max(n - 1, 1)))
+        if k + 1 < n and visible[k + 1]:
+            cv2.line(canvas, points[k], points[k + 1], colour, max(1, scale // 2))
+        cv2.circle(canvas, points[k], max(1, scale), colour, -1)
+    return canvas
+
+
+def write_video(frames: list[np.ndarray], path: str | Path, fps: int = 10) -> Path:
+    """Write RGB frames to ``.mp4`` (ffmpeg via imageio) or ``.gif``; written to a temp name, then renamed."""
+    import os
+
+    import imageio.v2 as imageio
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.stem}.tmp{path.suffix}")
+    if path.suffix == ".gif":
+        imageio.mimsave(tmp, frames, duration=1.0 / fps, loop=0)
+    else:
+        imageio.mimsave(tmp, frames, fps=fps, macro_block_size=1)
+    os.replace(tmp, path)
+    return path

@@ -1,0 +1,230 @@
+"""RavenModel: encoder + relative action decoder + flow matching, with the normalizer.
+
+Training (:meth:`RavenModel.compute_loss`, also ``forward``):
+
+1. the absolute targets of the batch become end-effector-relative actions (:mod:`raven.actions`),
+   normalized (:mod:`raven.normalize`): ``x1 (B, A, Ta, 10)``;
+2. the encoder turns the observation history into scene tokens;
+3. flow matching draws ``t ~ U[0, 1]`` and noise ``x0``, forms ``x_t = (1 - t) x0 + t x1`` and
+   regresses the decoder's velocity onto ``x1 - x0`` with weights 10 (translation), 10 (rotation),
+   1 (gripper).
+
+Inference (:meth:`RavenModel.sample`): encode once, integrate the velocity field from noise in
+10 exponential steps, unnormalize: relative actions ``(B, A, Ta, 10)``;
+:meth:`RavenModel.predict_absolute` maps them to absolute world-frame targets with the current
+end-effector poses.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import Tensor, nn
+
+from geotok.groups import SE3
+
+from raven.actions import ACTION_DIM, GRIPPER, ROTATION, TRANSLATION, absolute_to_relative, relative_to_absolute
+from raven.backbone import build_backbone
+from raven.config import Config
+from raven.decoder import RelativeActionDecoder
+from raven.encoder import RavenEncoder, eef_poses
+from raven.flow import FlowMatching
+from raven.normalize import Normalizer
+
+__all__ = ["RavenModel", "fit_normalizer"]
+
+
+class RavenModel(nn.Module):
+    """The RAVEN policy network.
+
+    Args:
+        config: a :class:`~raven.config.Config` whose ``model`` section describes the data
+            (``cameras``, ``camera_models``, ``robots``, ``gripper_dims``).
+    """
+
+    def __init__(self, config: Config) -> None:
+        super().__init__()
+        mc, fc = config.model, config.flow
+        if not mc.cameras or not mc.robots:
+            raise ValueError("config: model.cameras and model.robots must be set (train.py fills them from the dataset)")
+        if not 1 <= mc.n_action_steps <= mc.horizon:
+            raise ValueError(f"config: model.n_action_steps must be in [1, horizon={mc.horizon}], got {mc.n_action_steps}")
+        self.config = config
+        self.robots = list(mc.robots)
+        self.normalizer = Normalizer(mc.gripper_dims)
+        backbone = build_backbone(mc.backbone_widths, mc.backbone_blocks, mc.pretrained_backbone)
+        self.encoder = RavenEncoder(
+            cameras=mc.cameras,
+            camera_models=mc.camera_models,
+            robots=mc.robots,
+            gripper_dims=mc.gripper_dims,
+            feature_type=mc.feature_type,
+            backbone=backbone,
+            n_obs_steps=mc.n_obs_steps,
+            num_blocks=mc.encoder_blocks,
+            num_heads=mc.num_heads,
+            ffn_multiplier=mc.ffn_multiplier,
+            dropout=mc.dropout,
+        )
+        self.decoder = RelativeActionDecoder(
+            mc.feature_type,
+            num_arms=len(mc.robots),
+            horizon=mc.horizon,
+            num_blocks=mc.decoder_blocks,
+            num_heads=mc.num_heads,
+            time_embedding_dim=mc.time_embedding_dim,
+            time_embedding_scale=mc.time_embedding_scale,
+            ffn_multiplier=mc.ffn_multiplier,
+            dropout=mc.dropout,
+        )
+        self.flow = FlowMatching(fc.num_steps, fc.schedule, fc.exp_scale, fc.noise_scale)
+        weights = torch.zeros(ACTION_DIM)
+        weights[TRANSLATION], weights[ROTATION], weights[GRIPPER] = fc.translation_weight, fc.rotation_weight, fc.gripper_weight
+        self.register_buffer("loss_weights", weights, persistent=False)
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.decoder.head.weight.dtype
+
+    # -- pieces ------------------------------------------------------------------------------------
+    def current_eef_pose(self, obs: Mapping[str, Any]) -> SE3:
+        """``SE3 (B, A)``: every arm's end-effector pose at the last observation step ``t``."""
+        robots = {r: {k: v[:, -1].to(self.dtype) for k, v in obs["robots"][r].items()} for r in self.robots}
+        return eef_poses(robots, self.robots)
+
+    def encode(self, obs: Mapping[str, Any]):
+        """Observation history -> scene tokens (:class:`~geotok.GeometricTokens` ``(B, N)``)."""
+        states = [
+            self.normalizer.normalize_gripper_state(a, obs["robots"][r]["gripper"].to(self.dtype))
+            for a, r in enumerate(self.robots)
+        ]
+        return self.encoder(obs, states)
+
+    def relative_actions(self, obs: Mapping[str, Any], action: Mapping[str, Any]) -> Tensor:
+        """Absolute targets of a batch -> relative actions ``(B, A, Ta, 10)`` (not normalized)."""
+        pose = self.current_eef_pose(obs)
+        rel = []
+        for a, r in enumerate(self.robots):
+            act = action[r]
+            q = act["target_quat_wxyz"].to(self.dtype)
+            q = q / q.norm(dim=-1, keepdim=True)
+            rel.append(absolute_to_relative(pose[:, a], act["target_pos"].to(self.dtype), q, act["gripper"].to(self.dtype)))
+        return torch.stack(rel, 1)
+
+    # -- training ----------------------------------------------------------------------------------
+    def compute_loss(self, batch: Mapping[str, Any], generator: torch.Generator | None = None) -> dict[str, Tensor]:
+        """Flow-matching loss of a batch (the "Training samples" dict with a batch dimension).
+
+        Returns:
+            ``{"loss", "loss_translation", "loss_rotation", "loss_gripper"}`` (scalars); ``loss`` is
+            the weighted sum that is optimised.
+        """
+        obs = batch["obs"]
+        x1 = self.normalizer.normalize_actions(self.relative_actions(obs, batch["action"]))
+        scene = self.encode(obs)
+        x_t, t, target = self.flow.training_pair(x1, generator=generator)
+        velocity = self.decoder(x_t, t, self.current_eef_pose(obs), scene)
+        err = (velocity - target) ** 2  # (B, A, Ta, 10)
+        if self.config.flow.mask_padded_actions and "action_is_pad" in batch:
+            keep = (~batch["action_is_pad"]).to(err.dtype)[:, None, :, None]
+            per_dim = (err * keep).sum((0, 1, 2)) / (keep.sum() * err.shape[1]).clamp_min(1)
+        else:
+            per_dim = err.mean((0, 1, 2))
+        w = self.loss_weights.to(err.dtype)
+        parts = {
+            "loss_translation": per_dim[TRANSLATION].mean(),
+            "loss_rotation": per_dim[ROTATION].mean(),
+            "loss_gripper": per_dim[GRIPPER].mean(),
+        }
+        loss = (
+            w[TRANSLATION][0] * parts["loss_translation"]
+            + w[ROTATION][0] * parts["loss_rotation"]
+            + w[GRIPPER][0] * parts["loss_gripper"]
+        )
+        return {"loss": loss, **parts}
+
+    def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+        """Same as :meth:`compute_loss` (so DistributedDataParallel sees a forward call)."""
+        return self.compute_loss(batch)
+
+    # -- inference ---------------------------------------------------------------------------------
+    def noise_shape(self, batch_size: int) -> tuple[int, int, int, int]:
+        return (batch_size, len(self.robots), self.config.model.horizon, ACTION_DIM)
+
+    @torch.no_grad()
+    def sample(
+        self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
+    ) -> Tensor:
+        """Relative action trajectories ``(B, A, Ta, 10)`` (metres, 6D rotation, gripper) for a batch.
+
+        Args:
+            obs: observation history batch (``rgb (B, To, 3, h, w)``, ...).
+            noise: optional fixed ``x0`` of shape ``(B, A, Ta, 10)`` (then sampling is deterministic).
+        """
+        scene = self.encode(obs)
+        pose = self.current_eef_pose(obs)
+        B = pose.shape[0]
+        if noise is not None:
+            noise = noise.to(device=pose.translation.device, dtype=self.dtype)
+        x1 = self.flow.sample(
+            lambda x, t: self.decoder(x, t, pose, scene),
+            self.noise_shape(B),
+            noise=noise,
+            dtype=self.dtype,
+            device=pose.translation.device,
+            generator=generator,
+        )
+        return self.normalizer.unnormalize_actions(x1)
+
+    @torch.no_grad()
+    def predict_absolute(
+        self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
+    ) -> dict[str, dict[str, Tensor]]:
+        """Absolute world-frame targets per arm: ``{arm: {"target_pos" (B, Ta, 3), "target_quat_wxyz"
+        (B, Ta, 4), "gripper" (B, Ta, 1)}}``."""
+        rel = self.sample(obs, noise, generator)
+        pose = self.current_eef_pose(obs)
+        out = {}
+        for a, r in enumerate(self.robots):
+            pos, quat, grip = relative_to_absolute(pose[:, a], rel[:, a])
+            out[r] = {"target_pos": pos, "target_quat_wxyz": quat, "gripper": grip}
+        return out
+
+
+@torch.no_grad()
+def fit_normalizer(model: RavenModel, dataset: Any, *, max_samples: int = 4096, seed: int = 0) -> None:
+    """Fit ``model.normalizer`` from a :class:`raven.data.SequenceDataset`'s low-dim streams.
+
+    Relative actions are formed exactly as in training (targets ``t .. t + Ta - 1`` relative to the
+    pose at ``t``, repeated at the episode end) for up to ``max_samples`` random ``t``; the gripper
+    state statistics use every step.
+    """
+    low = dataset.low_dim_arrays()
+    lengths = np.asarray(dataset.episode_lengths, dtype=np.int64)
+    offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]])
+    starts = np.concatenate([np.arange(T) + o for T, o in zip(lengths, offsets)])
+    ends = np.concatenate([np.full(T, o + T - 1) for T, o in zip(lengths, offsets)])
+    rng = np.random.default_rng(seed)
+    pick = rng.choice(len(starts), size=min(max_samples, len(starts)), replace=False) if max_samples > 0 else np.arange(len(starts))
+    t, last = starts[pick], ends[pick]
+    Ta = model.config.model.horizon
+    idx = np.minimum(t[:, None] + np.arange(Ta)[None], last[:, None])  # (S, Ta)
+    rel, grip = [], []
+    dtype = torch.float64
+    for r in model.robots:
+        rob, act = low["robots"][r], low["actions"][r]
+        q = torch.as_tensor(rob["eef_quat_wxyz"][t], dtype=dtype)
+        pose = SE3.from_pos_quat_wxyz(torch.as_tensor(rob["eef_pos"][t], dtype=dtype), q / q.norm(dim=-1, keepdim=True))
+        tq = torch.as_tensor(act["target_quat_wxyz"][idx], dtype=dtype)
+        rel.append(
+            absolute_to_relative(
+                pose,
+                torch.as_tensor(act["target_pos"][idx], dtype=dtype),
+                tq / tq.norm(dim=-1, keepdim=True),
+                torch.as_tensor(act["gripper"][idx], dtype=dtype),
+            ).reshape(-1, ACTION_DIM)
+        )
+        grip.append(torch.as_tensor(rob["gripper"], dtype=dtype))
+    model.normalizer.fit(rel, grip)

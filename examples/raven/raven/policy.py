@@ -1,0 +1,163 @@
+"""The RAVEN policy API: ``reset()``, ``predict_action_chunk(obs)``, ``select_action(obs)``.
+
+It takes one observation step at a time in the RAVEN data contract (numpy)::
+
+    obs = {"cameras": {name: {"rgb": uint8[H, W, 3], "intrinsics": [3, 3], "extrinsics": [4, 4],
+                              "model": ..., "distortion": [4] | None}},
+           "robots": {arm: {"eef_pos": [3], "eef_quat_wxyz": [4], "gripper": [G]}}}
+
+and returns absolute world-frame end-effector targets per arm::
+
+    {arm: {"target_pos": float64[3], "target_quat_wxyz": float64[4], "gripper": float64[1]}}
+
+Each frame is (optionally resized and) centre-cropped exactly like the validation data, with the
+intrinsics updated (:func:`raven.data.transforms.center_crop_observation`). The last ``To = 2``
+observations form the history (the first one is repeated after :meth:`RavenPolicy.reset`). A chunk
+of ``Ta = 16`` relative actions is predicted, turned into absolute targets with the current
+end-effector poses, and the first ``n_action_steps = 8`` are queued and executed one per call.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from typing import Any, Mapping
+
+import numpy as np
+import torch
+from torch import Tensor
+
+from raven.config import Config
+from raven.data.transforms import center_crop_observation, resize_observation
+from raven.model import RavenModel
+
+__all__ = ["RavenPolicy"]
+
+
+class RavenPolicy:
+    """Closed-loop wrapper around a trained :class:`~raven.model.RavenModel`.
+
+    Args:
+        model: the network (put in eval mode here).
+        config: its configuration (crop, resize, history and chunk sizes).
+        device: where to run it.
+        n_action_steps: how many of the ``Ta`` predicted steps to execute before predicting again
+            (default ``config.model.n_action_steps``, 8).
+        generator: optional ``torch.Generator`` for the flow noise (reproducible rollouts).
+    """
+
+    def __init__(
+        self,
+        model: RavenModel,
+        config: Config,
+        *,
+        device: str | torch.device = "cpu",
+        n_action_steps: int | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        if not isinstance(model, RavenModel):
+            raise TypeError(f"model: expected a RavenModel, got {type(model).__name__}")
+        self.model = model.to(device).eval()
+        self.config = config
+        self.device = torch.device(device)
+        self.n_action_steps = int(n_action_steps or config.model.n_action_steps)
+        if not 1 <= self.n_action_steps <= config.model.horizon:
+            raise ValueError(f"n_action_steps: expected 1..{config.model.horizon}, got {self.n_action_steps}")
+        self.generator = generator
+        self._obs: deque[dict[str, Any]] = deque(maxlen=config.model.n_obs_steps)
+        self._actions: deque[dict[str, dict[str, np.ndarray]]] = deque()
+
+    # -- API ---------------------------------------------------------------------------------------
+    def reset(self) -> None:
+        """Forget the observation history and the queued actions (call at the start of an episode)."""
+        self._obs.clear()
+        self._actions.clear()
+
+    def predict_action_chunk(self, obs: Mapping[str, Any], noise: Tensor | None = None) -> dict[str, dict[str, np.ndarray]]:
+        """Add ``obs`` to the history and predict a whole chunk.
+
+        Args:
+            obs: one observation step (numpy, the RAVEN data contract).
+            noise: optional fixed flow noise ``(1, A, Ta, 10)``.
+
+        Returns:
+            ``{arm: {"target_pos" (Ta, 3), "target_quat_wxyz" (Ta, 4), "gripper" (Ta, 1)}}``, float64.
+        """
+        self._push(obs)
+        return self._predict(noise)
+
+    def select_action(self, obs: Mapping[str, Any]) -> dict[str, dict[str, np.ndarray]]:
+        """The next action to execute: ``{arm: {"target_pos" (3,), "target_quat_wxyz" (4,), "gripper" (1,)}}``.
+
+        Predicts a new chunk whenever the queue of ``n_action_steps`` actions is empty.
+        """
+        self._push(obs)
+        if not self._actions:
+            chunk = self._predict(None)
+            for k in range(self.n_action_steps):
+                self._actions.append({arm: {f: v[k] for f, v in fields.items()} for arm, fields in chunk.items()})
+        return self._actions.popleft()
+
+    # -- internals ---------------------------------------------------------------------------------
+    def preprocess(self, obs: Mapping[str, Any]) -> dict[str, Any]:
+        """One numpy step -> cropped, checked torch tensors (no batch or time axis; float64 geometry)."""
+        if not isinstance(obs, Mapping) or "cameras" not in obs or "robots" not in obs:
+            raise ValueError("obs: expected a dict with 'cameras' and 'robots' (the RAVEN data contract)")
+        mc = self.config.model
+        missing = [c for c in mc.cameras if c not in obs["cameras"]]
+        if missing:
+            raise ValueError(f"obs: cameras {missing} missing; the policy was trained with {list(mc.cameras)}")
+        missing = [r for r in mc.robots if r not in obs["robots"]]
+        if missing:
+            raise ValueError(f"obs: robots {missing} missing; the policy was trained with {list(mc.robots)}")
+        obs = {"cameras": {c: obs["cameras"][c] for c in mc.cameras}, "robots": obs["robots"]}
+        if self.config.data.resize:
+            obs = resize_observation(obs, self.config.data.resize)
+        obs = center_crop_observation(obs, mc.crop_size)
+        # float64 here; the model casts to its own dtype (keeps large world coordinates exact)
+        f64 = lambda x: torch.as_tensor(np.asarray(x, dtype=np.float64))  # noqa: E731
+        cams = {}
+        for c in mc.cameras:
+            cam = obs["cameras"][c]
+            rgb = np.asarray(cam["rgb"])
+            if rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[-1] != 3:
+                raise ValueError(f"obs['cameras'][{c!r}]['rgb']: expected uint8 (H, W, 3), got {rgb.dtype} {rgb.shape}")
+            dist = cam.get("distortion")
+            cams[c] = {
+                "rgb": torch.from_numpy(np.ascontiguousarray(rgb.transpose(2, 0, 1))),
+                "intrinsics": f64(cam["intrinsics"]),
+                "extrinsics": f64(cam["extrinsics"]),
+                "distortion": f64(np.zeros(4) if dist is None else dist),
+            }
+        robots = {r: {k: f64(obs["robots"][r][k]) for k in ("eef_pos", "eef_quat_wxyz", "gripper")} for r in mc.robots}
+        return {"cameras": cams, "robots": robots}
+
+    def _push(self, obs: Mapping[str, Any]) -> None:
+        step = self.preprocess(obs)
+        if not self._obs:
+            for _ in range(self._obs.maxlen or 1):
+                self._obs.append(step)
+        else:
+            self._obs.append(step)
+
+    def history_batch(self) -> dict[str, Any]:
+        """The current history as a batch of one: tensors ``(1, To, ...)`` on the policy's device."""
+        if not self._obs:
+            raise ValueError("obs: no observation yet; call predict_action_chunk or select_action with one")
+        steps = list(self._obs)
+
+        def stack(get):
+            return torch.stack([get(s) for s in steps], 0).unsqueeze(0).to(self.device)
+
+        mc = self.config.model
+        return {
+            "cameras": {c: {k: stack(lambda s, c=c, k=k: s["cameras"][c][k]) for k in steps[0]["cameras"][c]} for c in mc.cameras},
+            "robots": {r: {k: stack(lambda s, r=r, k=k: s["robots"][r][k]) for k in steps[0]["robots"][r]} for r in mc.robots},
+        }
+
+    def _predict(self, noise: Tensor | None) -> dict[str, dict[str, np.ndarray]]:
+        out = self.model.predict_absolute(self.history_batch(), noise=noise, generator=self.generator)
+        result = {}
+        for arm, fields in out.items():
+            result[arm] = {k: v[0].detach().cpu().double().numpy() for k, v in fields.items()}
+            result[arm]["gripper"] = np.clip(result[arm]["gripper"], -1.0, 1.0)
+        return result

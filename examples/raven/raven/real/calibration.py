@@ -1,0 +1,897 @@
+"""Camera calibration: the calibration file format and the OpenCV helpers that produce it.
+
+The file (YAML for ``.yaml``/``.yml``, JSON for ``.json``) ties every camera and every arm base to one world frame::
+
+    format: raven-calibration
+    version: 1
+    timestamp: "2026-12-14T18:00:00+00:00"       # when the file was written
+    robots:
+      robot0:
+        base_to_world: [[1, 0, 0, 0], [0, 1, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1]]
+    cameras:
+      agentview:                                 # a camera fixed in the world
+        model: pinhole                           # pinhole | fisheye
+        image_size: [640, 480]                   # width, height in pixels
+        intrinsics: [[615.0, 0, 319.5], [0, 615.0, 239.5], [0, 0, 1]]
+        distortion: [0.0, 0.0, 0.0, 0.0, 0.0]    # pinhole: OpenCV coefficients (0, 4, 5, 8, 12 or 14 of them)
+        extrinsics: [[...4x4 camera-to-world...]]
+        timestamp: "2026-12-14T17:40:00+00:00"
+        reprojection_error_px: 0.21              # optional
+      wrist:                                     # a camera on the arm's wrist
+        model: fisheye                           # Kannala-Brandt, OpenCV cv2.fisheye: k1..k4
+        image_size: [1280, 720]
+        intrinsics: [[...]]
+        distortion: [k1, k2, k3, k4]
+        hand_eye: [[...4x4 camera-to-TCP...]]    # instead of extrinsics
+        robot: robot0                            # whose TCP the camera rides on
+        timestamp: "..."
+
+Conventions: camera frames are OpenCV's (x right, y down, z forward); pixel centres are at integer coordinates; all
+transforms are *frame-to-parent* (camera-to-world, camera-to-TCP, base-to-world), metres.
+
+A pinhole camera with non-zero distortion is undistorted by its backend before the frame reaches the policy
+(:class:`Undistorter`), so the observation is a distortion-free pinhole image with the same ``K``; a fisheye camera
+keeps its image and passes ``k1..k4`` to the policy, which models the fisheye rays itself.
+
+Helpers (all tested on synthetic images of known cameras): :func:`calibrate_intrinsics` (checkerboard, pinhole or
+fisheye), :func:`calibrate_intrinsics_charuco` (ChArUco boards, if ``cv2.aruco`` is available), :func:`board_pose`
+(board-to-camera from one image), :func:`calibrate_hand_eye` (wrist camera, ``cv2.calibrateHandEye``),
+:func:`calibrate_eye_to_hand` (fixed camera, board held by the gripper) and :func:`fixed_camera_extrinsics` (fixed
+camera from a board at a known place).
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import os
+import tempfile
+from collections.abc import Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+__all__ = [
+    "CALIBRATION_FORMAT",
+    "CALIBRATION_VERSION",
+    "Calibration",
+    "CalibrationError",
+    "CameraCalibration",
+    "IntrinsicsResult",
+    "Undistorter",
+    "board_pose",
+    "calibrate_eye_to_hand",
+    "calibrate_hand_eye",
+    "calibrate_intrinsics",
+    "calibrate_intrinsics_charuco",
+    "check_fisheye_monotonic",
+    "checkerboard_points",
+    "detect_charuco",
+    "detect_checkerboard",
+    "fixed_camera_extrinsics",
+    "make_charuco_board",
+    "now_timestamp",
+]
+
+CALIBRATION_FORMAT = "raven-calibration"
+CALIBRATION_VERSION = 1
+_PINHOLE_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
+_ORTHO_TOL = 1e-6
+
+
+class CalibrationError(ValueError):
+    """A calibration file or a calibration result is invalid, or does not fit the camera it is used with."""
+
+
+def now_timestamp() -> str:
+    """The current UTC time as an ISO 8601 string (seconds precision)."""
+    return _dt.datetime.now(_dt.timezone.utc).replace(microsecond=0).isoformat()
+
+
+# --------------------------------------------------------------------------------------------------------------
+# validation helpers
+# --------------------------------------------------------------------------------------------------------------
+
+
+def _matrix(value: Any, shape: tuple[int, ...], where: str) -> np.ndarray:
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise CalibrationError(f"{where}: expected a {shape} array of numbers, got {value!r}") from exc
+    if arr.shape != shape:
+        raise CalibrationError(f"{where}: expected shape {shape}, got {arr.shape}")
+    if not np.all(np.isfinite(arr)):
+        raise CalibrationError(f"{where}: all entries must be finite, got {arr.tolist()}")
+    return arr
+
+
+def _transform(value: Any, where: str) -> np.ndarray:
+    m = _matrix(value, (4, 4), where)
+    if not np.allclose(m[3], [0.0, 0.0, 0.0, 1.0], atol=1e-9):
+        raise CalibrationError(f"{where}: the last row must be [0, 0, 0, 1], got {m[3].tolist()}")
+    r = m[:3, :3]
+    err = float(np.abs(r.T @ r - np.eye(3)).max())
+    if err > _ORTHO_TOL:
+        raise CalibrationError(f"{where}: the rotation block is not orthonormal (max |R^T R - I| = {err:.2e})")
+    if np.linalg.det(r) <= 0:
+        raise CalibrationError(f"{where}: the rotation block has a negative determinant (a reflection)")
+    return m
+
+
+def _intrinsics(value: Any, where: str, image_size: tuple[int, int]) -> np.ndarray:
+    k = _matrix(value, (3, 3), where)
+    if not np.allclose(k[2], [0.0, 0.0, 1.0], atol=1e-12) or abs(k[1, 0]) > 1e-12:
+        raise CalibrationError(f"{where}: expected [[fx, s, cx], [0, fy, cy], [0, 0, 1]], got {k.tolist()}")
+    if not (k[0, 0] > 0 and k[1, 1] > 0):
+        raise CalibrationError(f"{where}: focal lengths must be positive, got fx={k[0, 0]}, fy={k[1, 1]}")
+    w, h = image_size
+    if not (-0.5 <= k[0, 2] <= w - 0.5 and -0.5 <= k[1, 2] <= h - 0.5):
+        raise CalibrationError(
+            f"{where}: the principal point ({k[0, 2]}, {k[1, 2]}) lies outside the {w}x{h} image"
+        )
+    return k
+
+
+def _image_size(value: Any, where: str) -> tuple[int, int]:
+    if (
+        not isinstance(value, (list, tuple))
+        or len(value) != 2
+        or not all(isinstance(v, (int, np.integer)) and not isinstance(v, bool) and v > 0 for v in value)
+    ):
+        raise CalibrationError(f"{where}: expected [width, height] as two positive integers, got {value!r}")
+    return int(value[0]), int(value[1])
+
+
+def _timestamp(value: Any, where: str) -> str:
+    if isinstance(value, _dt.datetime):
+        return value.isoformat()
+    if not isinstance(value, str):
+        raise CalibrationError(f"{where}: expected an ISO 8601 date-time string, got {value!r}")
+    try:
+        _dt.datetime.fromisoformat(value.replace("Z", "+00:00"))
+    except ValueError as exc:
+        raise CalibrationError(f"{where}: expected an ISO 8601 date-time string, got {value!r}") from exc
+    return value
+
+
+def check_fisheye_monotonic(intrinsics: Any, distortion: Any, image_size: tuple[int, int]) -> float:
+    """Check that a Kannala-Brandt lens maps ray angles to image radii one-to-one over the whole image.
+
+    ``theta_d = theta (1 + k1 theta^2 + k2 theta^4 + k3 theta^6 + k4 theta^8)`` must increase with ``theta`` until
+    it reaches the normalised radius of the farthest image corner; otherwise those pixels have no unique ray.
+
+    Args:
+        intrinsics: (3, 3).
+        distortion: (4,) ``k1..k4``.
+        image_size: ``(width, height)``.
+
+    Returns:
+        The ray angle (radians) of the farthest image corner.
+
+    Raises:
+        CalibrationError: the polynomial is not monotonic over the image.
+    """
+    k = np.asarray(intrinsics, dtype=np.float64)
+    d = np.asarray(distortion, dtype=np.float64).reshape(-1)
+    if d.shape != (4,):
+        raise CalibrationError(f"distortion: a fisheye camera needs 4 coefficients k1..k4, got {d.shape[0]}")
+    w, h = image_size
+    corners = np.array([[-0.5, -0.5], [w - 0.5, -0.5], [-0.5, h - 0.5], [w - 0.5, h - 0.5]])
+    x = (corners[:, 0] - k[0, 2]) / k[0, 0]
+    y = (corners[:, 1] - k[1, 2]) / k[1, 1]
+    r_max = float(np.sqrt(x**2 + y**2).max())
+    theta = np.linspace(0.0, math.pi, 20001)
+    t2 = theta**2
+    theta_d = theta * (1 + d[0] * t2 + d[1] * t2**2 + d[2] * t2**3 + d[3] * t2**4)
+    slope = 1 + 3 * d[0] * t2 + 5 * d[1] * t2**2 + 7 * d[2] * t2**3 + 9 * d[3] * t2**4
+    bad = np.nonzero(slope <= 0)[0]
+    first_bad = int(bad[0]) if bad.size else theta.size
+    reach = np.nonzero(theta_d[:first_bad] >= r_max)[0]
+    if reach.size == 0:
+        if first_bad < theta.size:
+            raise CalibrationError(
+                f"distortion: the fisheye polynomial {d.tolist()} stops increasing at theta = "
+                f"{theta[first_bad]:.3f} rad (theta_d = {theta_d[first_bad]:.3f}) before it covers the image corners "
+                f"(normalised radius {r_max:.3f}): the calibration is invalid for this image size"
+            )
+        raise CalibrationError(
+            f"distortion: the image corners (normalised radius {r_max:.3f}) lie beyond a 180 degree ray angle "
+            f"for the fisheye polynomial {d.tolist()}"
+        )
+    return float(theta[reach[0]])
+
+
+# --------------------------------------------------------------------------------------------------------------
+# the file format
+# --------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CameraCalibration:
+    """The calibration of one camera.
+
+    Attributes:
+        name: camera name (the key in the observation dict).
+        model: ``"pinhole"`` or ``"fisheye"``.
+        image_size: ``(width, height)`` in pixels the intrinsics hold for.
+        intrinsics: float64 (3, 3).
+        distortion: float64 ``(n,)``: OpenCV coefficients for a pinhole, ``k1..k4`` for a fisheye.
+        extrinsics: float64 (4, 4) camera-to-world for a fixed camera, else ``None``.
+        hand_eye: float64 (4, 4) camera-to-TCP for a wrist camera, else ``None``.
+        robot: name of the arm carrying a wrist camera.
+        timestamp: ISO 8601 time of the calibration.
+        reprojection_error_px: RMS reprojection error of the intrinsics calibration, if known.
+    """
+
+    name: str
+    model: str
+    image_size: tuple[int, int]
+    intrinsics: np.ndarray
+    distortion: np.ndarray
+    timestamp: str
+    extrinsics: np.ndarray | None = None
+    hand_eye: np.ndarray | None = None
+    robot: str = "robot0"
+    reprojection_error_px: float | None = None
+
+    def __post_init__(self) -> None:
+        where = f"cameras.{self.name}"
+        if self.model not in ("pinhole", "fisheye"):
+            raise CalibrationError(f"{where}.model: expected 'pinhole' or 'fisheye', got {self.model!r}")
+        size = _image_size(list(self.image_size) if isinstance(self.image_size, tuple) else self.image_size,
+                           f"{where}.image_size")
+        object.__setattr__(self, "image_size", size)
+        object.__setattr__(self, "intrinsics", _intrinsics(self.intrinsics, f"{where}.intrinsics", size))
+        dist = np.asarray([] if self.distortion is None else self.distortion, dtype=np.float64).reshape(-1)
+        if not np.all(np.isfinite(dist)):
+            raise CalibrationError(f"{where}.distortion: all entries must be finite, got {dist.tolist()}")
+        if self.model == "fisheye":
+            if dist.shape != (4,):
+                raise CalibrationError(
+                    f"{where}.distortion: a fisheye camera needs 4 coefficients k1..k4, got {dist.shape[0]}"
+                )
+            try:
+                check_fisheye_monotonic(self.intrinsics, dist, size)
+            except CalibrationError as exc:
+                raise CalibrationError(f"{where}.{exc}") from None
+        elif dist.shape[0] not in _PINHOLE_DIST_LENGTHS:
+            raise CalibrationError(
+                f"{where}.distortion: a pinhole camera takes {_PINHOLE_DIST_LENGTHS} OpenCV coefficients, "
+                f"got {dist.shape[0]}"
+            )
+        object.__setattr__(self, "distortion", dist)
+        if (self.extrinsics is None) == (self.hand_eye is None):
+            raise CalibrationError(
+                f"{where}: give exactly one of 'extrinsics' (camera-to-world, a fixed camera) and 'hand_eye' "
+                "(camera-to-TCP, a wrist camera)"
+            )
+        if self.extrinsics is not None:
+            object.__setattr__(self, "extrinsics", _transform(self.extrinsics, f"{where}.extrinsics"))
+        if self.hand_eye is not None:
+            object.__setattr__(self, "hand_eye", _transform(self.hand_eye, f"{where}.hand_eye"))
+        if not isinstance(self.robot, str) or not self.robot:
+            raise CalibrationError(f"{where}.robot: expected a robot name, got {self.robot!r}")
+        object.__setattr__(self, "timestamp", _timestamp(self.timestamp, f"{where}.timestamp"))
+        if self.reprojection_error_px is not None:
+            e = self.reprojection_error_px
+            if isinstance(e, bool) or not isinstance(e, (int, float)) or not (math.isfinite(e) and e >= 0):
+                raise CalibrationError(f"{where}.reprojection_error_px: expected a number >= 0, got {e!r}")
+
+    @property
+    def mount(self) -> str:
+        """``"fixed"`` (extrinsics given) or ``"wrist"`` (hand-eye transform given)."""
+        return "fixed" if self.extrinsics is not None else "wrist"
+
+    @property
+    def needs_undistortion(self) -> bool:
+        """A pinhole camera with non-zero distortion: its backend undistorts frames (:class:`Undistorter`)."""
+        return self.model == "pinhole" and bool(np.any(self.distortion != 0))
+
+    @property
+    def obs_distortion(self) -> np.ndarray | None:
+        """The ``distortion`` entry of an observation: ``k1..k4`` for a fisheye, ``None`` for a pinhole."""
+        return self.distortion.copy() if self.model == "fisheye" else None
+
+    def camera_model(self) -> Any:
+        """This camera as a :mod:`geotok.cameras` model (fisheye: the Kannala-Brandt model with ``k1..k4``).
+
+        A pinhole camera is returned distortion-free: its frames are undistorted before use (:class:`Undistorter`).
+        """
+        from geotok.cameras import camera_from_parameters
+
+        w, h = self.image_size
+        return camera_from_parameters(self.model, self.intrinsics, self.obs_distortion, width=w, height=h)
+
+    def check_image_size(self, width: int, height: int) -> None:
+        """Raise :class:`CalibrationError` when the camera delivers another resolution than calibrated."""
+        if (int(width), int(height)) != self.image_size:
+            cw, ch = self.image_size
+            raise CalibrationError(
+                f"camera {self.name!r} delivers {width}x{height} images but its calibration is for {cw}x{ch} "
+                f"(calibrated {self.timestamp}): set the camera to {cw}x{ch} or recalibrate it at {width}x{height}"
+            )
+
+    def to_dict(self) -> dict[str, Any]:
+        out: dict[str, Any] = {
+            "model": self.model,
+            "image_size": list(self.image_size),
+            "intrinsics": self.intrinsics.tolist(),
+            "distortion": self.distortion.tolist(),
+        }
+        if self.extrinsics is not None:
+            out["extrinsics"] = self.extrinsics.tolist()
+        else:
+            out["hand_eye"] = self.hand_eye.tolist()  # type: ignore[union-attr]
+            out["robot"] = self.robot
+        out["timestamp"] = self.timestamp
+        if self.reprojection_error_px is not None:
+            out["reprojection_error_px"] = float(self.reprojection_error_px)
+        return out
+
+    @classmethod
+    def from_dict(cls, name: str, data: Mapping[str, Any]) -> CameraCalibration:
+        where = f"cameras.{name}"
+        if not isinstance(data, Mapping):
+            raise CalibrationError(f"{where}: expected a mapping, got {type(data).__name__}")
+        known = {"model", "image_size", "intrinsics", "distortion", "extrinsics", "hand_eye", "robot", "timestamp",
+                 "reprojection_error_px"}
+        unknown = sorted(set(data) - known)
+        if unknown:
+            raise CalibrationError(f"{where}: unknown keys {unknown}; known keys are {sorted(known)}")
+        for key in ("model", "image_size", "intrinsics", "timestamp"):
+            if key not in data:
+                raise CalibrationError(f"{where}: the key {key!r} is missing")
+        return cls(
+            name=name,
+            model=data["model"],
+            image_size=data["image_size"],
+            intrinsics=data["intrinsics"],
+            distortion=data.get("distortion", []),
+            extrinsics=data.get("extrinsics"),
+            hand_eye=data.get("hand_eye"),
+            robot=data.get("robot", "robot0"),
+            timestamp=data["timestamp"],
+            reprojection_error_px=data.get("reprojection_error_px"),
+        )
+
+
+@dataclass(frozen=True)
+class Calibration:
+    """All cameras and arm bases of one setup in one world frame (see the module docstring for the file)."""
+
+    cameras: Mapping[str, CameraCalibration]
+    base_to_world: Mapping[str, np.ndarray] = field(default_factory=dict)
+    timestamp: str = field(default_factory=now_timestamp)
+
+    def __post_init__(self) -> None:
+        for name, cam in self.cameras.items():
+            if not isinstance(cam, CameraCalibration) or cam.name != name:
+                raise CalibrationError(f"cameras.{name}: expected a CameraCalibration named {name!r}")
+        object.__setattr__(
+            self,
+            "base_to_world",
+            {r: _transform(m, f"robots.{r}.base_to_world") for r, m in dict(self.base_to_world).items()},
+        )
+        object.__setattr__(self, "timestamp", _timestamp(self.timestamp, "timestamp"))
+
+    def camera(self, name: str, image_size: tuple[int, int] | None = None) -> CameraCalibration:
+        """The calibration of camera ``name``, checked against the resolution it delivers when given."""
+        if name not in self.cameras:
+            raise CalibrationError(
+                f"the calibration has no camera {name!r}; it calibrates {sorted(self.cameras)}"
+            )
+        cam = self.cameras[name]
+        if image_size is not None:
+            cam.check_image_size(*image_size)
+        return cam
+
+    def robot_base(self, robot: str) -> np.ndarray:
+        """float64 (4, 4) base-to-world of ``robot`` (identity when the file gives none)."""
+        return self.base_to_world.get(robot, np.eye(4)).copy()
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "format": CALIBRATION_FORMAT,
+            "version": CALIBRATION_VERSION,
+            "timestamp": self.timestamp,
+            "robots": {r: {"base_to_world": m.tolist()} for r, m in self.base_to_world.items()},
+            "cameras": {n: c.to_dict() for n, c in self.cameras.items()},
+        }
+
+    @classmethod
+    def from_dict(cls, data: Mapping[str, Any]) -> Calibration:
+        if not isinstance(data, Mapping):
+            raise CalibrationError(f"a calibration must be a mapping, got {type(data).__name__}")
+        if data.get("format") != CALIBRATION_FORMAT:
+            raise CalibrationError(f"format: expected {CALIBRATION_FORMAT!r}, got {data.get('format')!r}")
+        if data.get("version") != CALIBRATION_VERSION:
+            raise CalibrationError(
+                f"version: this code reads version {CALIBRATION_VERSION}, got {data.get('version')!r}"
+            )
+        unknown = sorted(set(data) - {"format", "version", "timestamp", "robots", "cameras"})
+        if unknown:
+            raise CalibrationError(f"unknown top-level keys {unknown}")
+        cams = data.get("cameras")
+        if not isinstance(cams, Mapping) or not cams:
+            raise CalibrationError("cameras: expected a non-empty mapping of camera name -> calibration")
+        robots = data.get("robots") or {}
+        if not isinstance(robots, Mapping):
+            raise CalibrationError(f"robots: expected a mapping, got {type(robots).__name__}")
+        bases = {}
+        for r, entry in robots.items():
+            if not isinstance(entry, Mapping) or "base_to_world" not in entry:
+                raise CalibrationError(f"robots.{r}: expected a mapping with 'base_to_world'")
+            bases[str(r)] = entry["base_to_world"]
+        if "timestamp" not in data:
+            raise CalibrationError("timestamp: the key is missing")
+        return cls(
+            cameras={str(n): CameraCalibration.from_dict(str(n), c) for n, c in cams.items()},
+            base_to_world=bases,
+            timestamp=data["timestamp"],
+        )
+
+    @classmethod
+    def load(cls, path: str | os.PathLike[str]) -> Calibration:
+        """Read and validate a calibration file (``.yaml``/``.yml`` or ``.json``)."""
+        path = Path(path)
+        if not path.is_file():
+            raise FileNotFoundError(f"calibration file {str(path)!r} does not exist")
+        text = path.read_text()
+        try:
+            if path.suffix.lower() == ".json":
+                data = json.loads(text)
+            elif path.suffix.lower() in (".yaml", ".yml"):
+                import yaml
+
+                data = yaml.safe_load(text)
+            else:
+                raise CalibrationError(f"calibration file {str(path)!r}: expected a .yaml, .yml or .json file")
+        except (json.JSONDecodeError, ValueError) as exc:
+            if isinstance(exc, CalibrationError):
+                raise
+            raise CalibrationError(f"calibration file {str(path)!r} is not valid: {exc}") from exc
+        except Exception as exc:  # yaml.YAMLError
+            raise CalibrationError(f"calibration file {str(path)!r} is not valid YAML: {exc}") from exc
+        try:
+            return cls.from_dict(data)
+        except CalibrationError as exc:
+            raise CalibrationError(f"calibration file {str(path)!r}: {exc}") from None
+
+    def save(self, path: str | os.PathLike[str]) -> Path:
+        """Write the file atomically (temp file in the same directory, fsync, ``os.replace``)."""
+        path = Path(path)
+        data = self.to_dict()
+        if path.suffix.lower() == ".json":
+            text = json.dumps(data, indent=2) + "\n"
+        elif path.suffix.lower() in (".yaml", ".yml"):
+            import yaml
+
+            text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
+        else:
+            raise CalibrationError(f"calibration file {str(path)!r}: expected a .yaml, .yml or .json file")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+        try:
+            with os.fdopen(fd, "w") as f:
+                f.write(text)
+                f.flush()
+                os.fsync(f.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            if os.path.exists(tmp):
+                os.unlink(tmp)
+            raise
+        return path
+
+
+class Undistorter:
+    """Remaps a distorted pinhole image to the distortion-free pinhole image with the same ``K``.
+
+    Args:
+        calibration: a pinhole :class:`CameraCalibration`.
+    """
+
+    def __init__(self, calibration: CameraCalibration) -> None:
+        import cv2
+
+        if calibration.model != "pinhole":
+            raise CalibrationError(f"Undistorter: camera {calibration.name!r} is {calibration.model}, not pinhole")
+        self.calibration = calibration
+        w, h = calibration.image_size
+        self._maps = cv2.initUndistortRectifyMap(
+            calibration.intrinsics, calibration.distortion, None, calibration.intrinsics, (w, h), cv2.CV_32FC1
+        )
+
+    def __call__(self, rgb: np.ndarray) -> np.ndarray:
+        import cv2
+
+        h, w = rgb.shape[:2]
+        self.calibration.check_image_size(w, h)
+        return cv2.remap(rgb, self._maps[0], self._maps[1], interpolation=cv2.INTER_LINEAR)
+
+
+# --------------------------------------------------------------------------------------------------------------
+# calibration helpers (OpenCV)
+# --------------------------------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class IntrinsicsResult:
+    """Result of an intrinsics calibration.
+
+    Attributes:
+        model: ``"pinhole"`` or ``"fisheye"``.
+        intrinsics: float64 (3, 3).
+        distortion: float64 ``(5,)`` (pinhole k1, k2, p1, p2, k3) or ``(4,)`` (fisheye k1..k4).
+        rms_px: RMS reprojection error in pixels.
+        image_size: ``(width, height)``.
+        board_to_camera: float64 ``(N, 4, 4)`` pose of the board in each used image.
+        used: indices of the input images the board was found in.
+    """
+
+    model: str
+    intrinsics: np.ndarray
+    distortion: np.ndarray
+    rms_px: float
+    image_size: tuple[int, int]
+    board_to_camera: np.ndarray
+    used: tuple[int, ...]
+
+    def to_camera_calibration(
+        self,
+        name: str,
+        *,
+        extrinsics: Any = None,
+        hand_eye: Any = None,
+        robot: str = "robot0",
+        timestamp: str | None = None,
+    ) -> CameraCalibration:
+        """A :class:`CameraCalibration` entry from this result plus the camera's extrinsics or hand-eye transform."""
+        return CameraCalibration(
+            name=name,
+            model=self.model,
+            image_size=self.image_size,
+            intrinsics=self.intrinsics,
+            distortion=self.distortion,
+            extrinsics=extrinsics,
+            hand_eye=hand_eye,
+            robot=robot,
+            timestamp=timestamp or now_timestamp(),
+            reprojection_error_px=float(self.rms_px),
+        )
+
+
+def _gray(image: np.ndarray) -> np.ndarray:
+    import cv2
+
+    img = np.asarray(image)
+    if img.dtype != np.uint8:
+        raise ValueError(f"images must be uint8, got {img.dtype}")
+    if img.ndim == 3 and img.shape[2] == 3:
+        return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
+    if img.ndim == 2:
+        return img
+    raise ValueError(f"images must be (H, W) or (H, W, 3), got shape {img.shape}")
+
+
+def _pattern(pattern_size: Any) -> tuple[int, int]:
+    if (
+        not isinstance(pattern_size, (tuple, list))
+        or len(pattern_size) != 2
+        or not all(isinstance(v, int) and v >= 2 for v in pattern_size)
+    ):
+        raise ValueError(f"pattern_size must be (columns, rows) of inner corners, each >= 2, got {pattern_size!r}")
+    return int(pattern_size[0]), int(pattern_size[1])
+
+
+def checkerboard_points(pattern_size: tuple[int, int], square_size: float) -> np.ndarray:
+    """Inner-corner positions of a checkerboard in its own frame (z = 0), in OpenCV's detection order.
+
+    Args:
+        pattern_size: ``(columns, rows)`` of inner corners.
+        square_size: side of one square, metres.
+
+    Returns:
+        float64 ``(columns * rows, 3)``; corner ``i`` is at ``(i % columns, i // columns, 0) * square_size``.
+    """
+    cols, rows = _pattern(pattern_size)
+    if not (isinstance(square_size, (int, float)) and square_size > 0):
+        raise ValueError(f"square_size must be a positive number of metres, got {square_size!r}")
+    grid = np.zeros((rows * cols, 3), np.float64)
+    grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * float(square_size)
+    return grid
+
+
+def detect_checkerboard(image: np.ndarray, pattern_size: tuple[int, int]) -> np.ndarray | None:
+    """Sub-pixel inner corners of a checkerboard, float64 ``(columns * rows, 2)``, or ``None`` when not found."""
+    import cv2
+
+    gray = _gray(image)
+    cols, rows = _pattern(pattern_size)
+    flags = cv2.CALIB_CB_ADAPTIVE_THRESH | cv2.CALIB_CB_NORMALIZE_IMAGE
+    found, corners = cv2.findChessboardCorners(gray, (cols, rows), flags=flags)
+    if not found:
+        return None
+    criteria = (cv2.TERM_CRITERIA_EPS + cv2.TERM_CRITERIA_MAX_ITER, 100, 1e-4)
+    corners = cv2.cornerSubPix(gray, corners.astype(np.float32), (5, 5), (-1, -1), criteria)
+    return corners.reshape(-1, 2).astype(np.float64)
+
+
+def _rt_to_matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
+    import cv2
+
+    m = np.eye(4)
+    m[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3))[0]
+    m[:3, 3] = np.asarray(tvec, dtype=np.float64).reshape(3)
+    return m
+
+
+def _calibrate(
+    object_points: list[np.ndarray], image_points: list[np.ndarray], image_size: tuple[int, int], model: str
+) -> tuple[float, np.ndarray, np.ndarray, list[np.ndarray]]:
+    import cv2
+
+    if model == "pinhole":
+        rms, k, dist, rvecs, tvecs = cv2.calibrateCamera(
+            [o.astype(np.float32) for o in object_points],
+            [i.astype(np.float32).reshape(-1, 1, 2) for i in image_points],
+            image_size,
+            None,
+            None,
+        )
+        dist = np.asarray(dist, dtype=np.float64).reshape(-1)[:5]
+    elif model == "fisheye":
+        flags = cv2.fisheye.CALIB_RECOMPUTE_EXTRINSIC | cv2.fisheye.CALIB_FIX_SKEW
+        criteria = (cv2.TERM_CRITERIA_COUNT + cv2.TERM_CRITERIA_EPS, 200, 1e-10)
+        rms, k, dist, rvecs, tvecs = cv2.fisheye.calibrate(
+            [o.reshape(1, -1, 3).astype(np.float64) for o in object_points],
+            [i.reshape(1, -1, 2).astype(np.float64) for i in image_points],
+            image_size,
+            np.zeros((3, 3)),
+            np.zeros(4),
+            flags=flags,
+            criteria=criteria,
+        )
+        dist = np.asarray(dist, dtype=np.float64).reshape(-1)
+    else:
+        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
+    poses = [_rt_to_matrix(r, t) for r, t in zip(rvecs, tvecs)]
+    return float(rms), np.asarray(k, dtype=np.float64), dist, poses
+
+
+def calibrate_intrinsics(
+    images: Sequence[np.ndarray],
+    pattern_size: tuple[int, int],
+    square_size: float,
+    *,
+    model: str = "pinhole",
+    min_views: int = 4,
+) -> IntrinsicsResult:
+    """Intrinsics and distortion from images of a checkerboard (``cv2.calibrateCamera`` / ``cv2.fisheye.calibrate``).
+
+    Args:
+        images: uint8 ``(H, W, 3)`` RGB or ``(H, W)`` images of one camera, the board in varied poses (tilted,
+            near the image borders).
+        pattern_size: ``(columns, rows)`` of inner corners.
+        square_size: metres.
+        model: ``"pinhole"`` or ``"fisheye"``.
+        min_views: the fewest images with a detected board to accept.
+
+    Raises:
+        CalibrationError: too few boards were found, or the images differ in size.
+    """
+    if model not in ("pinhole", "fisheye"):
+        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
+    if len(images) == 0:
+        raise ValueError("images must be a non-empty sequence of images")
+    sizes = {(int(np.shape(im)[1]), int(np.shape(im)[0])) for im in images}
+    if len(sizes) != 1:
+        raise CalibrationError(f"images: all images must have one size, got {sorted(sizes)}")
+    image_size = sizes.pop()
+    obj = checkerboard_points(pattern_size, square_size)
+    object_points, image_points, used = [], [], []
+    for i, im in enumerate(images):
+        corners = detect_checkerboard(im, pattern_size)
+        if corners is not None:
+            object_points.append(obj)
+            image_points.append(corners)
+            used.append(i)
+    if len(used) < min_views:
+        raise CalibrationError(
+            f"images: the {pattern_size} checkerboard was found in {len(used)} of {len(images)} images; at least "
+            f"{min_views} are needed"
+        )
+    rms, k, dist, poses = _calibrate(object_points, image_points, image_size, model)
+    return IntrinsicsResult(model, k, dist, rms, image_size, np.stack(poses), tuple(used))
+
+
+def make_charuco_board(
+    squares: tuple[int, int] = (7, 5),
+    square_length: float = 0.04,
+    marker_length: float = 0.03,
+    dictionary: str = "DICT_5X5_100",
+) -> Any:
+    """A ``cv2.aruco.CharucoBoard`` (needs OpenCV >= 4.7 with the aruco module).
+
+    Args:
+        squares: ``(columns, rows)`` of squares.
+        square_length: metres.
+        marker_length: metres, smaller than ``square_length``.
+        dictionary: name of a predefined ArUco dictionary in ``cv2.aruco``.
+    """
+    import cv2
+
+    if not hasattr(cv2, "aruco") or not hasattr(cv2.aruco, "CharucoBoard"):
+        raise RuntimeError("ChArUco boards need OpenCV >= 4.7 with the aruco module (opencv-contrib or opencv>=4.7)")
+    if not 0 < marker_length < square_length:
+        raise ValueError(f"marker_length must be in (0, square_length={square_length}), got {marker_length}")
+    if not hasattr(cv2.aruco, dictionary):
+        raise ValueError(f"dictionary {dictionary!r} is not a predefined cv2.aruco dictionary")
+    d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
+    return cv2.aruco.CharucoBoard(tuple(squares), float(square_length), float(marker_length), d)
+
+
+def detect_charuco(image: np.ndarray, board: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """ChArUco corners of ``board`` in ``image``: ``(object_points (N, 3), image_points (N, 2))`` or ``None``."""
+    import cv2
+
+    gray = _gray(image)
+    detector = cv2.aruco.CharucoDetector(board)
+    corners, ids, _, _ = detector.detectBoard(gray)
+    if ids is None or len(ids) < 6:
+        return None
+    obj, img = board.matchImagePoints(corners, ids)
+    return np.asarray(obj, np.float64).reshape(-1, 3), np.asarray(img, np.float64).reshape(-1, 2)
+
+
+def calibrate_intrinsics_charuco(
+    images: Sequence[np.ndarray], board: Any, *, model: str = "pinhole", min_views: int = 4
+) -> IntrinsicsResult:
+    """Like :func:`calibrate_intrinsics`, from images of a ChArUco board (partly visible boards still count)."""
+    if model not in ("pinhole", "fisheye"):
+        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
+    if len(images) == 0:
+        raise ValueError("images must be a non-empty sequence of images")
+    sizes = {(int(np.shape(im)[1]), int(np.shape(im)[0])) for im in images}
+    if len(sizes) != 1:
+        raise CalibrationError(f"images: all images must have one size, got {sorted(sizes)}")
+    image_size = sizes.pop()
+    object_points, image_points, used = [], [], []
+    for i, im in enumerate(images):
+        found = detect_charuco(im, board)
+        if found is not None:
+            object_points.append(found[0])
+            image_points.append(found[1])
+            used.append(i)
+    if len(used) < min_views:
+        raise CalibrationError(
+            f"images: the ChArUco board was found in {len(used)} of {len(images)} images; at least {min_views} "
+            "are needed"
+        )
+    rms, k, dist, poses = _calibrate(object_points, image_points, image_size, model)
+    return IntrinsicsResult(model, k, dist, rms, image_size, np.stack(poses), tuple(used))
+
+
+def board_pose(
+    object_points: np.ndarray,
+    image_points: np.ndarray,
+    intrinsics: np.ndarray,
+    distortion: np.ndarray | None = None,
+    *,
+    model: str = "pinhole",
+) -> np.ndarray:
+    """Board-to-camera (4, 4) from detected corners (``cv2.solvePnP``; fisheye points are undistorted first).
+
+    Args:
+        object_points: float ``(N, 3)`` corners in the board frame (e.g. :func:`checkerboard_points`).
+        image_points: float ``(N, 2)`` detected pixels.
+        intrinsics: (3, 3).
+        distortion: pinhole OpenCV coefficients, or fisheye ``k1..k4``.
+        model: ``"pinhole"`` or ``"fisheye"``.
+    """
+    import cv2
+
+    obj = np.asarray(object_points, np.float64).reshape(-1, 3)
+    img = np.asarray(image_points, np.float64).reshape(-1, 2)
+    if obj.shape[0] != img.shape[0] or obj.shape[0] < 4:
+        raise ValueError(f"object_points and image_points must be N >= 4 matching points, got {obj.shape}, {img.shape}")
+    k = np.asarray(intrinsics, np.float64)
+    dist = np.zeros(0) if distortion is None else np.asarray(distortion, np.float64).reshape(-1)
+    if model == "fisheye":
+        norm = cv2.fisheye.undistortPoints(img.reshape(-1, 1, 2), k, dist.reshape(4)).reshape(-1, 2)
+        ok, rvec, tvec = cv2.solvePnP(obj, norm, np.eye(3), None, flags=cv2.SOLVEPNP_ITERATIVE)
+    elif model == "pinhole":
+        ok, rvec, tvec = cv2.solvePnP(obj, img, k, dist if dist.size else None, flags=cv2.SOLVEPNP_ITERATIVE)
+    else:
+        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
+    if not ok:
+        raise CalibrationError("board_pose: cv2.solvePnP did not converge")
+    return _rt_to_matrix(rvec, tvec)
+
+
+_HAND_EYE_METHODS = {"tsai": "CALIB_HAND_EYE_TSAI", "park": "CALIB_HAND_EYE_PARK", "horaud": "CALIB_HAND_EYE_HORAUD",
+                     "andreff": "CALIB_HAND_EYE_ANDREFF", "daniilidis": "CALIB_HAND_EYE_DANIILIDIS"}
+
+
+def _transforms(values: Sequence[Any], name: str) -> list[np.ndarray]:
+    out = []
+    for i, v in enumerate(values):
+        if hasattr(v, "as_matrix") and not isinstance(v, np.ndarray):
+            v = v.as_matrix().detach().cpu().double().numpy()
+        out.append(_transform(v, f"{name}[{i}]"))
+    return out
+
+
+def _hand_eye(a_list: list[np.ndarray], b_list: list[np.ndarray], method: str) -> np.ndarray:
+    import cv2
+
+    if method not in _HAND_EYE_METHODS:
+        raise ValueError(f"method must be one of {sorted(_HAND_EYE_METHODS)}, got {method!r}")
+    r, t = cv2.calibrateHandEye(
+        [a[:3, :3] for a in a_list],
+        [a[:3, 3].reshape(3, 1) for a in a_list],
+        [b[:3, :3] for b in b_list],
+        [b[:3, 3].reshape(3, 1) for b in b_list],
+        method=getattr(cv2, _HAND_EYE_METHODS[method]),
+    )
+    x = np.eye(4)
+    x[:3, :3] = np.asarray(r, np.float64)
+    x[:3, 3] = np.asarray(t, np.float64).reshape(3)
+    # re-orthonormalise (the solvers return rotations good to ~1e-12, but make it exact for the file)
+    u, _, vt = np.linalg.svd(x[:3, :3])
+    x[:3, :3] = u @ vt
+    return x
+
+
+def calibrate_hand_eye(
+    tcp_to_base: Sequence[Any], target_to_camera: Sequence[Any], *, method: str = "park"
+) -> np.ndarray:
+    """Camera-to-TCP (4, 4) of a wrist camera (``cv2.calibrateHandEye``, eye-in-hand).
+
+    Hold a board fixed in the world, move the arm to >= 3 (better 10-20) poses with large rotations between them,
+    and record at each the TCP pose (``getActualTCPPose``) and the board pose in the camera (:func:`board_pose`).
+
+    Args:
+        tcp_to_base: (4, 4) arrays or :class:`~geotok.groups.SE3`, the TCP pose at each capture.
+        target_to_camera: (4, 4) board-to-camera at each capture.
+        method: ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"`` or ``"daniilidis"``.
+    """
+    a = _transforms(tcp_to_base, "tcp_to_base")
+    b = _transforms(target_to_camera, "target_to_camera")
+    if len(a) != len(b) or len(a) < 3:
+        raise ValueError(
+            f"tcp_to_base and target_to_camera must have the same length >= 3, got {len(a)} and {len(b)}"
+        )
+    return _hand_eye(a, b, method)
+
+
+def calibrate_eye_to_hand(
+    tcp_to_base: Sequence[Any], target_to_camera: Sequence[Any], *, method: str = "park"
+) -> np.ndarray:
+    """Camera-to-base (4, 4) of a fixed camera, from a board held by the gripper (eye-to-hand).
+
+    The same solver with the TCP poses inverted: with the board rigidly on the TCP and the camera fixed,
+    ``base_to_tcp`` plays the role of ``tcp_to_base``. Compose the result with the base-to-world transform to get
+    the camera's extrinsics.
+    """
+    a = _transforms(tcp_to_base, "tcp_to_base")
+    b = _transforms(target_to_camera, "target_to_camera")
+    if len(a) != len(b) or len(a) < 3:
+        raise ValueError(
+            f"tcp_to_base and target_to_camera must have the same length >= 3, got {len(a)} and {len(b)}"
+        )
+    return _hand_eye([np.linalg.inv(m) for m in a], b, method)
+
+
+def fixed_camera_extrinsics(board_to_camera: Any, board_to_world: Any) -> np.ndarray:
+    """Camera-to-world (4, 4) of a fixed camera that sees a board at a known place in the world.
+
+    ``camera_to_world = board_to_world @ inverse(board_to_camera)``. ``board_to_world`` comes e.g. from touching
+    three board corners with the TCP.
+    """
+    b2c = _transform(board_to_camera, "board_to_camera")
+    b2w = _transform(board_to_world, "board_to_world")
+    return b2w @ np.linalg.inv(b2c)

@@ -1,0 +1,65 @@
+"""Per-task defaults for the simulated RAVEN tasks: robosuite name, arms, cameras, step limits.
+
+``horizon`` is the step limit of an episode (collection and evaluation), about twice the length of the scripted
+expert's episodes measured here (``expert_steps``, median over seeded episodes at 20 Hz), so a policy that is slower
+than the expert still has time to finish.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+__all__ = ["TASKS", "TaskSpec", "get_task", "task_names"]
+
+
+@dataclass(frozen=True)
+class TaskSpec:
+    """Defaults of one task.
+
+    Attributes:
+        name: the name used by RAVEN (the CLI's ``--task``).
+        robosuite_name: environment name for ``robosuite.make``.
+        num_robots: robots the task needs (1 or 2).
+        cameras: default observed cameras.
+        horizon: step limit of an episode.
+        expert_steps: median episode length of the scripted expert (measured), for reference.
+        env_kwargs: extra ``robosuite.make`` arguments.
+    """
+
+    name: str
+    robosuite_name: str
+    num_robots: int
+    cameras: tuple[str, ...]
+    horizon: int
+    expert_steps: int
+    env_kwargs: dict[str, Any] = field(default_factory=dict)
+
+
+_SINGLE = ("agentview", "robot0_eye_in_hand")
+_TWO = ("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand")
+
+TASKS: dict[str, TaskSpec] = {
+    spec.name: spec
+    for spec in (
+        TaskSpec("Lift", "Lift", 1, _SINGLE, horizon=200, expert_steps=80),
+        TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=400, expert_steps=160),
+        TaskSpec("PickPlaceCan", "PickPlaceCan", 1, _SINGLE, horizon=400, expert_steps=160),
+        TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=400, expert_steps=160),
+        TaskSpec("TwoArmLift", "TwoArmLift", 2, _TWO, horizon=300, expert_steps=120),
+    )
+}
+
+
+def task_names() -> list[str]:
+    """Names of the tasks with defaults (and scripted experts)."""
+    return list(TASKS)
+
+
+def get_task(name: str) -> TaskSpec:
+    """The :class:`TaskSpec` of a task name."""
+    if not isinstance(name, str):
+        raise TypeError(f"task must be a str, got {type(name).__name__}")
+    if name not in TASKS:
+        raise ValueError(f"task must be one of {task_names()}, got {name!r}")
+    return TASKS[name]

@@ -1,0 +1,480 @@
+"""The training loop: AdamW, cosine schedule with warm-up, EMA, checkpoints, resume, DDP.
+
+One function, :func:`train`, runs a whole job from a :class:`raven.config.Config`:
+
+1. distributed set-up from ``torchrun``'s environment (``RANK``/``WORLD_SIZE``/``LOCAL_RANK``;
+   gloo on CPU, NCCL on GPU), or a single process;
+2. the datasets (train/validation split) and the normalization statistics;
+3. model, AdamW, a linear warm-up followed by a cosine decay, an EMA of the weights;
+4. resume from ``runs/<name>/checkpoints/latest.json`` if present: weights, optimizer, scheduler,
+   EMA, RNG states, the step counter and the position in the epoch;
+5. the loop, each rank reading its shard (:class:`~torch.utils.data.DistributedSampler`);
+   rank 0 alone writes checkpoints, ``metrics.csv`` and ``loss.png``.
+"""
+
+from __future__ import annotations
+
+import copy
+import csv
+import io
+import math
+import os
+import random
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Iterator, Mapping
+
+import numpy as np
+import torch
+import torch.distributed as dist
+from torch import Tensor, nn
+from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
+
+from raven.checkpoint import atomic_write_bytes, latest_checkpoint, save_model, write_checkpoint_dir
+from raven.config import Config
+
+__all__ = [
+    "EMA",
+    "DistInfo",
+    "cosine_with_warmup",
+    "move_to",
+    "train",
+    "METRIC_COLUMNS",
+]
+
+TRAIN_WEIGHTS_FILE = "train_weights.safetensors"
+TRAINING_STATE_FILE = "training_state.pt"
+METRIC_COLUMNS = ("step", "epoch", "lr", "loss", "loss_translation", "loss_rotation", "loss_gripper", "val_loss", "seconds")
+
+
+# ----------------------------------------------------------------------------------------------
+# small pieces
+# ----------------------------------------------------------------------------------------------
+class EMA:
+    """Exponential moving average of a model's weights (Diffusion Policy's ``EMAModel`` schedule).
+
+    With the power schedule the decay of update ``n`` (0-based) is ``1 - (1 + n) ** -power`` clipped
+    to ``[0, max_decay]``; a fixed ``decay > 0`` replaces the schedule. Floating-point parameters and
+    buffers are averaged, other buffers copied.
+
+    Args:
+        model: the trained module (unwrapped, not the DDP wrapper).
+        power: 0.75 in Diffusion Policy.
+        max_decay: 0.9999 in Diffusion Policy.
+        decay: fixed decay in (0, 1), or 0 for the power schedule.
+    """
+
+    def __init__(self, model: nn.Module, power: float = 0.75, max_decay: float = 0.9999, decay: float = 0.0) -> None:
+        if not 0 <= decay < 1:
+            raise ValueError(f"decay: expected a number in [0, 1), got {decay!r}")
+        if not 0 < max_decay < 1:
+            raise ValueError(f"max_decay: expected a number in (0, 1), got {max_decay!r}")
+        self.averaged = copy.deepcopy(model).eval()
+        self.averaged.requires_grad_(False)
+        self.power, self.max_decay, self.fixed_decay = float(power), float(max_decay), float(decay)
+        self.num_updates = 0
+
+    def decay(self, n: int) -> float:
+        """Decay used by update number ``n``."""
+        if self.fixed_decay > 0:
+            return self.fixed_decay
+        return min(max(1.0 - (1.0 + n) ** -self.power, 0.0), self.max_decay)
+
+    @torch.no_grad()
+    def update(self, model: nn.Module) -> None:
+        d = self.decay(self.num_updates)
+        current = model.state_dict()
+        for name, avg in self.averaged.state_dict().items():
+            if avg.dtype.is_floating_point:
+                avg.mul_(d).add_(current[name].detach(), alpha=1.0 - d)
+            else:
+                avg.copy_(current[name])
+        self.num_updates += 1
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"averaged": self.averaged.state_dict(), "num_updates": self.num_updates}
+
+    def load_state_dict(self, state: Mapping[str, Any]) -> None:
+        self.averaged.load_state_dict(state["averaged"])
+        self.num_updates = int(state["num_updates"])
+
+
+def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup_steps: int, total_steps: int) -> torch.optim.lr_scheduler.LambdaLR:
+    """Linear warm-up from 0 over ``warmup_steps``, then a cosine decay to 0 at ``total_steps``
+    (Diffusion Policy's ``get_scheduler("cosine")``)."""
+
+    def factor(step: int) -> float:
+        if step < warmup_steps:
+            return float(step + 1) / float(max(1, warmup_steps))
+        progress = (step - warmup_steps) / float(max(1, total_steps - warmup_steps))
+        return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
+
+    return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
+
+
+def move_to(batch: Any, device: torch.device, dtype: torch.dtype | None = None) -> Any:
+    """Move a nested dict/list of tensors to ``device`` (floating tensors also to ``dtype``)."""
+    if isinstance(batch, Tensor):
+        if dtype is not None and batch.dtype.is_floating_point:
+            return batch.to(device=device, dtype=dtype, non_blocking=True)
+        return batch.to(device, non_blocking=True)
+    if isinstance(batch, Mapping):
+        return {k: move_to(v, device, dtype) for k, v in batch.items()}
+    if isinstance(batch, (list, tuple)):
+        return type(batch)(move_to(v, device, dtype) for v in batch)
+    return batch
+
+
+@dataclass
+class DistInfo:
+    """Where this process sits in a (possibly single-process) job."""
+
+    rank: int = 0
+    world_size: int = 1
+    local_rank: int = 0
+
+    @property
+    def is_main(self) -> bool:
+        return self.rank == 0
+
+    @property
+    def distributed(self) -> bool:
+        return self.world_size > 1
+
+
+def _setup_distributed(device_name: str) -> tuple[DistInfo, torch.device]:
+    info = DistInfo(
+        rank=int(os.environ.get("RANK", 0)),
+        world_size=int(os.environ.get("WORLD_SIZE", 1)),
+        local_rank=int(os.environ.get("LOCAL_RANK", 0)),
+    )
+    if device_name == "auto":
+        device_name = "cuda" if torch.cuda.is_available() else "cpu"
+    if device_name == "cuda" and info.distributed:
+        device_name = f"cuda:{info.local_rank}"
+    device = torch.device(device_name)
+    if device.type == "cuda":
+        torch.cuda.set_device(device)
+    if info.distributed and not dist.is_initialized():
+        dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
+    return info, device
+
+
+class _ResumableSampler(Sampler[int]):
+    """A :class:`DistributedSampler` (this rank's shard, reshuffled per epoch) that can skip the
+    first ``skip`` indices of the current epoch, so a resumed run sees the same batches."""
+
+    def __init__(self, dataset: Dataset, info: DistInfo, seed: int) -> None:
+        self.inner = DistributedSampler(
+            dataset, num_replicas=info.world_size, rank=info.rank, shuffle=True, seed=seed, drop_last=True
+        )
+        self.skip = 0
+
+    def set_epoch(self, epoch: int, skip: int = 0) -> None:
+        self.inner.set_epoch(epoch)
+        self.skip = skip
+
+    def __iter__(self) -> Iterator[int]:
+        return iter(list(self.inner)[self.skip :])
+
+    def __len__(self) -> int:
+        return len(self.inner) - self.skip
+
+
+def _rng_state() -> dict[str, Any]:
+    state = {"torch": torch.get_rng_state(), "numpy": np.random.get_state(), "python": random.getstate()}
+    if torch.cuda.is_available():
+        state["cuda"] = torch.cuda.get_rng_state_all()
+    return state
+
+
+def _set_rng_state(state: Mapping[str, Any]) -> None:
+    torch.set_rng_state(state["torch"])
+    np.random.set_state(state["numpy"])
+    random.setstate(state["python"])
+    if "cuda" in state and torch.cuda.is_available():
+        torch.cuda.set_rng_state_all(state["cuda"])
+
+
+def _seed_all(seed: int) -> None:
+    random.seed(seed)
+    np.random.seed(seed % (2**32))
+    torch.manual_seed(seed)
+
+
+# ----------------------------------------------------------------------------------------------
+# logging
+# ----------------------------------------------------------------------------------------------
+class MetricsLog:
+    """``metrics.csv`` (appended, one row per logged step) and ``loss.png`` (rewritten atomically)."""
+
+    def __init__(self, run_dir: Path) -> None:
+        self.csv_path = run_dir / "metrics.csv"
+        self.png_path = run_dir / "loss.png"
+
+    def truncate_after(self, step: int) -> None:
+        """Drop rows logged after ``step`` (a resumed run repeats them)."""
+        rows = self.rows()
+        kept = [r for r in rows if int(float(r["step"])) <= step]
+        if len(kept) != len(rows):
+            self._write(kept)
+
+    def rows(self) -> list[dict[str, str]]:
+        if not self.csv_path.is_file():
+            return []
+        with open(self.csv_path, newline="") as f:
+            return list(csv.DictReader(f))
+
+    def _write(self, rows: list[Mapping[str, Any]]) -> None:
+        buf = io.StringIO()
+        writer = csv.DictWriter(buf, fieldnames=list(METRIC_COLUMNS))
+        writer.writeheader()
+        for r in rows:
+            writer.writerow({k: r.get(k, "") for k in METRIC_COLUMNS})
+        atomic_write_bytes(self.csv_path, buf.getvalue().encode())
+
+    def append(self, row: Mapping[str, Any]) -> None:
+        new = not self.csv_path.is_file()
+        with open(self.csv_path, "a", newline="") as f:
+            writer = csv.DictWriter(f, fieldnames=list(METRIC_COLUMNS))
+            if new:
+                writer.writeheader()
+            writer.writerow({k: _fmt(row.get(k, "")) for k in METRIC_COLUMNS})
+            f.flush()
+
+    def plot(self) -> None:
+        import matplotlib
+
+        matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        rows = self.rows()
+        if not rows:
+            return
+        steps = np.array([float(r["step"]) for r in rows])
+        loss = np.array([float(r["loss"]) if r["loss"] else np.nan for r in rows])
+        val = np.array([float(r["val_loss"]) if r["val_loss"] else np.nan for r in rows])
+        fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+        ax.plot(steps, loss, label="train loss", lw=1)
+        if np.isfinite(val).any():
+            ok = np.isfinite(val)
+            ax.plot(steps[ok], val[ok], "o-", label="validation loss", ms=3)
+        ax.set_xlabel("step")
+        ax.set_ylabel("flow-matching loss")
+        if np.nanmin(np.concatenate([loss, val])) > 0:
+            ax.set_yscale("log")
+        ax.grid(alpha=0.3)
+        ax.legend()
+        fig.tight_layout()
+        buf = io.BytesIO()
+        fig.savefig(buf, format="png")
+        plt.close(fig)
+        atomic_write_bytes(self.png_path, buf.getvalue())
+
+
+def _fmt(v: Any) -> Any:
+    return f"{v:.6g}" if isinstance(v, float) else v
+
+
+# ----------------------------------------------------------------------------------------------
+# data
+# ----------------------------------------------------------------------------------------------
+def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
+    """Train and validation :class:`raven.data.SequenceDataset` (a seeded split of the episodes;
+    random crops for training, centre crops for validation)."""
+    from raven.data import SequenceDataset
+
+    kwargs: dict[str, Any] = dict(
+        obs_steps=cfg.model.n_obs_steps,
+        action_steps=cfg.model.horizon,
+        crop=cfg.model.crop_size,
+        resize=cfg.data.resize or None,
+    )
+    full = SequenceDataset(cfg.data.dataset, train=True, **kwargs)
+    if cfg.data.max_episodes and cfg.data.max_episodes < full.num_episodes:
+        full = SequenceDataset(full.episodes_dataset, train=True, episodes=list(range(cfg.data.max_episodes)), **kwargs)
+    if cfg.data.val_fraction <= 0 or full.num_episodes < 2:
+        return full, None
+    return full.split(cfg.data.val_fraction, seed=cfg.train.seed)
+
+
+def describe_dataset(cfg: Config, dataset: Any) -> None:
+    """Fill ``cfg.model``'s data description (camera names/models, robots, gripper sizes)."""
+    cameras = tuple(dataset.camera_names)
+    models = dataset.camera_models
+    robots = tuple(dataset.robot_names)
+    grippers = dataset.gripper_dims
+    cfg.model.cameras = cameras
+    cfg.model.camera_models = tuple(models[c] for c in cameras)
+    cfg.model.robots = robots
+    cfg.model.gripper_dims = tuple(int(grippers[r]) for r in robots)
+
+
+# ----------------------------------------------------------------------------------------------
+# the loop
+# ----------------------------------------------------------------------------------------------
+def _evaluate(model: nn.Module, loader: DataLoader, device: torch.device, batches: int, seed: int) -> float:
+    """Mean validation loss over ``batches`` batches with fixed flow noise (comparable across steps)."""
+    gen = torch.Generator(device=device).manual_seed(seed)
+    total, n = 0.0, 0
+    was_training = model.training
+    model.eval()
+    with torch.no_grad():
+        for i, batch in enumerate(loader):
+            if i >= batches:
+                break
+            total += float(model.compute_loss(move_to(batch, device), generator=gen)["loss"])
+            n += 1
+    model.train(was_training)
+    return total / max(1, n)
+
+
+def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | None = None) -> Path:
+    """Run (or resume) a training job; returns the run directory ``runs/<name>``.
+
+    Args:
+        cfg: the configuration (``cfg.data.dataset`` is read unless datasets are given).
+        train_set, val_set: datasets to use instead of ``cfg.data.dataset`` (tests).
+    """
+    from raven.model import RavenModel, fit_normalizer
+
+    tc = cfg.train
+    info, device = _setup_distributed(tc.device)
+    if tc.threads > 0:
+        torch.set_num_threads(tc.threads)
+    elif info.distributed and device.type == "cpu":
+        torch.set_num_threads(max(1, (os.cpu_count() or 1) // info.world_size))
+    _seed_all(tc.seed + info.rank)
+
+    if train_set is None:
+        train_set, val_set = build_datasets(cfg)
+    describe_dataset(cfg, train_set)
+    run_dir = Path(tc.runs_dir) / (tc.run_name or f"{cfg.preset}-{Path(cfg.data.dataset).name or 'run'}")
+    ckpt_root = run_dir / "checkpoints"
+    resume_from = latest_checkpoint(ckpt_root) if tc.resume and ckpt_root.is_dir() else None
+
+    model = RavenModel(cfg).to(device)
+    if resume_from is None:
+        fit_normalizer(model, train_set, max_samples=cfg.data.stats_samples, seed=tc.seed)
+    optimizer = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
+    scheduler = cosine_with_warmup(optimizer, tc.warmup_steps, tc.steps)
+    ema = EMA(model, tc.ema_power, tc.ema_max_decay, tc.ema_decay) if tc.ema else None
+
+    step, epoch, epoch_pos = 0, 0, 0
+    if resume_from is not None:
+        from safetensors.torch import load_file
+
+        model.load_state_dict(load_file(str(resume_from / TRAIN_WEIGHTS_FILE), device=str(device)))
+        state = torch.load(resume_from / TRAINING_STATE_FILE, map_location=device, weights_only=False)
+        optimizer.load_state_dict(state["optimizer"])
+        scheduler.load_state_dict(state["scheduler"])
+        if ema is not None and state.get("ema") is not None:
+            ema.load_state_dict(state["ema"])
+        step, epoch, epoch_pos = int(state["step"]), int(state["epoch"]), int(state["epoch_pos"])
+        if info.is_main:
+            _set_rng_state(state["rng"])
+        else:
+            _seed_all(tc.seed + 7919 * info.rank + step)
+
+    sampler = _ResumableSampler(train_set, info, tc.seed)
+    per_rank_batch = max(1, tc.batch_size // info.world_size)
+    if len(sampler.inner) < per_rank_batch:
+        raise ValueError(
+            f"train.batch_size: {tc.batch_size} needs at least {per_rank_batch} samples per rank, "
+            f"the training split has {len(train_set)}"
+        )
+    loader_kwargs = dict(batch_size=per_rank_batch, num_workers=cfg.data.num_workers, drop_last=True,
+                         pin_memory=device.type == "cuda", persistent_workers=False)
+    val_loader = None
+    if val_set is not None and info.is_main:
+        val_loader = DataLoader(val_set, batch_size=per_rank_batch, shuffle=False, num_workers=cfg.data.num_workers)
+
+    net: nn.Module = model
+    if info.distributed:
+        net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+
+    log = MetricsLog(run_dir) if info.is_main else None
+    if info.is_main:
+        run_dir.mkdir(parents=True, exist_ok=True)
+        atomic_write_bytes(run_dir / "config.json", cfg.to_json().encode())
+        if log is not None:
+            log.truncate_after(step)
+
+    def save(at_step: int) -> None:
+        if not info.is_main:
+            return
+        deploy = ema.averaged if ema is not None else model
+        training_state = {
+            "step": at_step, "epoch": epoch, "epoch_pos": epoch_pos,
+            "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
+            "ema": ema.state_dict() if ema is not None else None, "rng": _rng_state(),
+        }
+
+        def write(tmp: Path) -> None:
+            save_model(tmp, deploy.state_dict(), cfg)
+            from safetensors.torch import save_file
+
+            save_file({k: v.detach().cpu().contiguous() for k, v in model.state_dict().items()}, str(tmp / TRAIN_WEIGHTS_FILE))
+            torch.save(training_state, tmp / TRAINING_STATE_FILE)
+
+        write_checkpoint_dir(ckpt_root, at_step, write, keep=tc.keep_checkpoints)
+
+    progress = None
+    if info.is_main and tc.progress:
+        from tqdm.auto import tqdm
+
+        progress = tqdm(total=tc.steps, initial=step, desc=f"train {run_dir.name}", dynamic_ncols=True)
+
+    model.train()
+    t_start = time.time()
+    running: dict[str, float] = {}
+    running_n = 0
+    while step < tc.steps:
+        sampler.set_epoch(epoch, skip=epoch_pos * per_rank_batch)
+        loader = DataLoader(train_set, sampler=sampler, **loader_kwargs)
+        for batch in loader:
+            losses = net(move_to(batch, device))
+            optimizer.zero_grad(set_to_none=True)
+            losses["loss"].backward()
+            if tc.grad_clip > 0:
+                nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
+            optimizer.step()
+            scheduler.step()
+            if ema is not None:
+                ema.update(model)
+            step += 1
+            epoch_pos += 1
+            for k, v in losses.items():
+                running[k] = running.get(k, 0.0) + float(v.detach())
+            running_n += 1
+            if progress is not None:
+                progress.update(1)
+                progress.set_postfix(loss=f"{float(losses['loss'].detach()):.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
+            val_loss = None
+            if val_loader is not None and (step % tc.val_every == 0 or step == tc.steps):
+                val_loss = _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)
+            if log is not None and (step % tc.log_every == 0 or val_loss is not None or step == tc.steps):
+                row = {k: v / running_n for k, v in running.items()}
+                row.update(step=step, epoch=epoch, lr=scheduler.get_last_lr()[0], seconds=time.time() - t_start)
+                if val_loss is not None:
+                    row["val_loss"] = val_loss
+                log.append(row)
+                running, running_n = {}, 0
+            if step % tc.checkpoint_every == 0 or step == tc.steps:
+                save(step)
+                if log is not None:
+                    log.plot()
+            if step >= tc.steps:
+                break
+        else:
+            epoch += 1
+            epoch_pos = 0
+            continue
+        break
+    if progress is not None:
+        progress.close()
+    if info.distributed:
+        dist.barrier()
+        dist.destroy_process_group()
+    return run_dir

@@ -1,0 +1,134 @@
+"""Image operations that keep a camera model in step with the pixels.
+
+Each function takes images and the camera that took them and returns the new images with the new
+camera (built by :meth:`~geotok.cameras.base.CameraModel.crop`, ``resize`` or ``flip``), so
+that a 3D point keeps projecting onto the same image content. Images are torch tensors laid out
+``(..., C, H, W)`` (rows top to bottom, the OpenCV orientation).
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import torch
+import torch.nn.functional as F
+from torch import Tensor
+
+from geotok.cameras.base import CameraModel
+
+__all__ = ["crop_image", "center_crop", "random_crop", "resize_image", "flip_image"]
+
+
+def _check_images(images: Any, camera: CameraModel) -> Tensor:
+    if not isinstance(images, Tensor):
+        raise TypeError(f"images must be a torch.Tensor of shape (..., C, H, W), got {type(images).__name__}")
+    if not isinstance(camera, CameraModel):
+        raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
+    if images.ndim < 3:
+        raise ValueError(f"images must have shape (..., C, H, W), got {tuple(images.shape)}")
+    if tuple(images.shape[-2:]) != (camera.height, camera.width):
+        raise ValueError(
+            f"images have size (H, W) = {tuple(images.shape[-2:])} but the camera's image is "
+            f"({camera.height}, {camera.width})"
+        )
+    return images
+
+
+def crop_image(images: Tensor, camera: CameraModel, top: int, left: int, height: int, width: int) -> tuple[Tensor, CameraModel]:
+    """``images[..., top:top + height, left:left + width]`` and the matching camera (the same crop for all images)."""
+    images = _check_images(images, camera)
+    new_camera = camera.crop(top, left, height, width)  # validates the window
+    return images[..., top : top + height, left : left + width], new_camera
+
+
+def center_crop(images: Tensor, camera: CameraModel, height: int, width: int) -> tuple[Tensor, CameraModel]:
+    """Crop the centre ``height x width`` window (offsets ``(H - height) // 2``, ``(W - width) // 2``)."""
+    images = _check_images(images, camera)
+    if height > camera.height or width > camera.width:
+        raise ValueError(f"crop size ({height}, {width}) exceeds the image size ({camera.height}, {camera.width})")
+    return crop_image(images, camera, (camera.height - height) // 2, (camera.width - width) // 2, height, width)
+
+
+def random_crop(
+    images: Tensor,
+    camera: CameraModel,
+    height: int,
+    width: int,
+    *,
+    generator: torch.Generator | None = None,
+) -> tuple[Tensor, CameraModel, Tensor]:
+    """A different random crop per image of a batch, with per-sample intrinsics.
+
+    Args:
+        images: ``(B, C, H, W)``.
+        camera: batch shape ``()`` or ``(B,)``.
+        height: crop height.
+        width: crop width.
+        generator: random generator (CPU) for reproducible crops.
+
+    Returns:
+        ``(crops (B, C, height, width), camera (B,), offsets (B, 2) = (top, left))``.
+    """
+    images = _check_images(images, camera)
+    if images.ndim != 4:
+        raise ValueError(f"images must have shape (B, C, H, W), got {tuple(images.shape)}")
+    B = images.shape[0]
+    if height > camera.height or width > camera.width:
+        raise ValueError(f"crop size ({height}, {width}) exceeds the image size ({camera.height}, {camera.width})")
+    top = torch.randint(0, camera.height - height + 1, (B,), generator=generator)
+    left = torch.randint(0, camera.width - width + 1, (B,), generator=generator)
+    new_camera = camera.crop(top, left, height, width)
+    top_d, left_d = top.to(images.device), left.to(images.device)
+    rows = top_d[:, None] + torch.arange(height, device=images.device)  # (B, h)
+    cols = left_d[:, None] + torch.arange(width, device=images.device)  # (B, w)
+    b = torch.arange(B, device=images.device)[:, None, None]
+    crops = images.permute(0, 2, 3, 1)[b, rows[:, :, None], cols[:, None, :]]  # (B, h, w, C)
+    return crops.permute(0, 3, 1, 2).contiguous(), new_camera, torch.stack([top, left], dim=-1)
+
+
+def resize_image(
+    images: Tensor,
+    camera: CameraModel,
+    new_height: int,
+    new_width: int,
+    *,
+    mode: str = "bilinear",
+    antialias: bool = True,
+) -> tuple[Tensor, CameraModel]:
+    """Resize with ``torch.nn.functional.interpolate(..., align_corners=False)``, whose sampling
+    (``u' = (u + 0.5) s - 0.5``) is the one :meth:`~geotok.cameras.base.CameraModel.resize` assumes.
+
+    Integer images are resized in float32 and rounded back to their dtype.
+    """
+    images = _check_images(images, camera)
+    new_camera = camera.resize(new_height, new_width)
+    lead = images.shape[:-3]
+    x = images.reshape((-1,) + images.shape[-3:])
+    dtype = x.dtype
+    if not x.is_floating_point():
+        x = x.to(torch.float32)
+    kwargs: dict[str, Any] = {}
+    if mode in ("bilinear", "bicubic"):
+        kwargs = {"align_corners": False, "antialias": antialias}
+    elif mode != "nearest-exact" and mode != "area":
+        raise ValueError(f"mode must be 'bilinear', 'bicubic', 'area' or 'nearest-exact' (consistent with the "
+                         f"pixel-centre convention), got {mode!r}")
+    y = F.interpolate(x, size=(new_height, new_width), mode=mode, **kwargs)
+    if not dtype.is_floating_point:
+        info = torch.iinfo(dtype)
+        y = y.round().clamp(info.min, info.max).to(dtype)
+    return y.reshape(lead + y.shape[-3:]), new_camera
+
+
+def flip_image(
+    images: Tensor, camera: CameraModel, horizontal: bool = True, vertical: bool = False
+) -> tuple[Tensor, CameraModel, Any]:
+    """Flip images and camera; see :meth:`~geotok.cameras.base.CameraModel.flip`.
+
+    Returns:
+        ``(images, camera, flip_transform)``: compose the new extrinsics as ``extrinsics @ flip_transform``.
+    """
+    images = _check_images(images, camera)
+    new_camera, transform = camera.flip(horizontal, vertical)
+    dims = ([-1] if horizontal else []) + ([-2] if vertical else [])
+    return (torch.flip(images, dims=dims) if dims else images), new_camera, transform

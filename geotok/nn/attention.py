@@ -1,0 +1,214 @@
+"""Geometric Transform Attention over :class:`~geotok.tokens.GeometricTokens`."""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import Tensor, nn
+
+from geotok.features import FeatureType
+from geotok.nn import functional as GF
+from geotok.tokens import GeometricTokens
+
+__all__ = ["GTAttention", "as_feature_type"]
+
+
+def as_feature_type(value: FeatureType | str, name: str) -> FeatureType:
+    """A :class:`FeatureType` from a type or its string form; ``TypeError`` naming ``name`` otherwise."""
+    if isinstance(value, str):
+        return FeatureType.parse(value)
+    if not isinstance(value, FeatureType):
+        raise TypeError(f"{name}: expected a FeatureType or its string form, got {type(value).__name__}")
+    return value
+
+
+def check_tokens(tokens: object, name: str, feature_type: FeatureType) -> GeometricTokens:
+    """Raise ``TypeError``/``ValueError`` naming ``name`` unless ``tokens`` are tokens of ``feature_type``."""
+    if not isinstance(tokens, GeometricTokens):
+        raise TypeError(f"{name}: expected GeometricTokens, got {type(tokens).__name__}")
+    if tokens.feature_type != feature_type:
+        raise ValueError(f"{name}: expected feature type {str(feature_type)!r}, got {str(tokens.feature_type)!r}")
+    return tokens
+
+
+class GTAttention(nn.Module):
+    r"""Multi-head Geometric Transform Attention (GTA) between geometric tokens.
+
+    Queries come from a linear map of the query tokens' canonical features, keys and values from
+    the key tokens' (linear maps of invariant canonical features keep every symmetry). Each head
+    gets a share of the scalar, vector, point and irreps channels (``head_type``, by default
+    ``query_type.per_head(num_heads)``). In the global frame the scores are
+
+    .. math::
+
+       s_{ij} = \frac{1}{\sqrt{d}}\Big(\langle \rho(g_i) q_i, \rho(g_j) k_j\rangle_{\text{s,v,irreps}}
+                - \gamma_h \sum_c \lVert \rho(g_i) q_{i,c} - \rho(g_j) k_{j,c}\rVert^2\Big)
+
+    with ``d = head_type.dim``; values move to the world with ``rho(g_j)``, are averaged with the
+    softmax weights and come back to each query's frame with ``rho(g_i)^-1``, then the output
+    projection. With ``point_similarity="distance"`` the scores depend on relative poses only, so
+    transforming all poses by one ``g`` leaves every output feature unchanged (exact SE(3)
+    equivariance). ``"dot"`` uses the plain dot product on global points as well (the variant the
+    RAVEN paper found more stable): invariant under rotations about the world origin but **not**
+    under translations.
+
+    The computation is one call of :func:`torch.nn.functional.scaled_dot_product_attention` (see
+    :func:`geotok.nn.functional.gta_attention`), so fused kernels apply.
+
+    Args:
+        query_type: feature type of the query tokens.
+        key_type: feature type of the key/value tokens (default ``query_type``).
+        num_heads: number of heads.
+        head_type: per-head type of q, k and v (default ``query_type.per_head(num_heads)``).
+        output_type: feature type of the output (default ``query_type``).
+        point_similarity: ``"distance"`` (exactly SE(3)-invariant scores) or ``"dot"``.
+        distance_scale: initial ``gamma`` of the distance term, one per head (``> 0``).
+        learn_distance_scale: learn ``gamma`` (parametrized by its log, so it stays positive).
+        dropout: dropout probability on the attention weights (training only).
+        bias: biases in the linear maps (biases on canonical features are equivariant).
+
+    Shapes:
+        ``queries.features``: ``(..., Nq, query_type.dim)``; ``keys.features``: ``(..., Nk, key_type.dim)``
+        with the same batch shape; output features ``(..., Nq, output_type.dim)``.
+    """
+
+    def __init__(
+        self,
+        query_type: FeatureType | str,
+        key_type: FeatureType | str | None = None,
+        num_heads: int = 8,
+        *,
+        head_type: FeatureType | str | None = None,
+        output_type: FeatureType | str | None = None,
+        point_similarity: str = "distance",
+        distance_scale: float = 1.0,
+        learn_distance_scale: bool = True,
+        dropout: float = 0.0,
+        bias: bool = True,
+    ) -> None:
+        super().__init__()
+        self.query_type = as_feature_type(query_type, "query_type")
+        self.key_type = self.query_type if key_type is None else as_feature_type(key_type, "key_type")
+        if isinstance(num_heads, bool) or not isinstance(num_heads, int) or num_heads < 1:
+            raise ValueError(f"num_heads: expected a positive int, got {num_heads!r}")
+        self.num_heads = num_heads
+        if head_type is None:
+            self.head_type = self.query_type.per_head(num_heads)
+        else:
+            self.head_type = as_feature_type(head_type, "head_type")
+        if self.head_type.dim == 0:
+            raise ValueError(f"head_type: expected at least one channel per head, got {str(self.head_type)!r}")
+        self.output_type = self.query_type if output_type is None else as_feature_type(output_type, "output_type")
+        if point_similarity not in GF.POINT_SIMILARITIES:
+            raise ValueError(f"point_similarity: expected one of {GF.POINT_SIMILARITIES}, got {point_similarity!r}")
+        self.point_similarity = point_similarity
+        distance_scale = float(distance_scale)
+        if not (distance_scale > 0 and math.isfinite(distance_scale)):
+            raise ValueError(f"distance_scale: expected a positive finite number, got {distance_scale}")
+        if not 0.0 <= float(dropout) < 1.0:
+            raise ValueError(f"dropout: expected a probability in [0, 1), got {dropout}")
+        self.dropout = float(dropout)
+
+        inner = num_heads * self.head_type.dim
+        self.q_proj = nn.Linear(self.query_type.dim, inner, bias=bias)
+        self.k_proj = nn.Linear(self.key_type.dim, inner, bias=bias)
+        self.v_proj = nn.Linear(self.key_type.dim, inner, bias=bias)
+        self.out_proj = nn.Linear(inner, self.output_type.dim, bias=bias)
+        log_gamma = torch.full((num_heads,), math.log(distance_scale))
+        if learn_distance_scale:
+            self.log_distance_scale = nn.Parameter(log_gamma)
+        else:
+            self.register_buffer("log_distance_scale", log_gamma)
+
+    @property
+    def distance_scale(self) -> Tensor:
+        """``gamma`` per head, shape ``(num_heads,)``."""
+        return self.log_distance_scale.exp()
+
+    def extra_repr(self) -> str:
+        return (
+            f"query_type={str(self.query_type)!r}, key_type={str(self.key_type)!r}, num_heads={self.num_heads}, "
+            f"head_type={str(self.head_type)!r}, output_type={str(self.output_type)!r}, "
+            f"point_similarity={self.point_similarity!r}, dropout={self.dropout}"
+        )
+
+    def forward(
+        self, queries: GeometricTokens, keys: GeometricTokens | None = None, *, causal: bool = False
+    ) -> GeometricTokens:
+        """Attend from ``queries`` to ``keys`` (self-attention when ``keys`` is ``None``).
+
+        Args:
+            queries: tokens ``(..., Nq)`` of ``query_type``.
+            keys: tokens ``(..., Nk)`` of ``key_type`` with the queries' batch shape, or ``None``.
+            causal: query ``i`` attends to keys ``0..i`` only (requires ``Nq == Nk``).
+
+        Returns:
+            Tokens with the queries' poses and mask and ``output_type`` features. Outputs of masked
+            queries and of queries that see no valid key are zero.
+        """
+        check_tokens(queries, "queries", self.query_type)
+        if keys is None:
+            if self.key_type != self.query_type:
+                raise ValueError(
+                    f"keys: expected tokens of key_type {str(self.key_type)!r} (self-attention needs "
+                    f"key_type == query_type), got None"
+                )
+            keys = queries
+        else:
+            check_tokens(keys, "keys", self.key_type)
+            if keys.batch_shape != queries.batch_shape:
+                raise ValueError(
+                    f"keys: expected batch shape {tuple(queries.batch_shape)} like the queries, "
+                    f"got {tuple(keys.batch_shape)}"
+                )
+            if keys.dtype != queries.dtype:
+                raise ValueError(f"keys: expected dtype {queries.dtype} like the queries, got {keys.dtype}")
+        nq, nk = queries.num_tokens, keys.num_tokens
+        if causal and nq != nk:
+            raise ValueError(f"causal: expected as many queries as keys, got {nq} and {nk}")
+        lead = tuple(queries.batch_shape)
+        bsz = math.prod(lead)
+        self_attn = keys is queries
+
+        def flat(t: GeometricTokens) -> tuple[Tensor, Tensor, Tensor, Tensor | None]:
+            n = t.num_tokens
+            mask = None if t.mask is None else t.mask.reshape(bsz, n)
+            return (
+                t.features.reshape(bsz, n, t.features.shape[-1]),
+                t.poses.rotation.reshape(bsz, n, 3, 3),
+                t.poses.translation.reshape(bsz, n, 3),
+                mask,
+            )
+
+        xq, rq, tq, mq = flat(queries)
+        if self_attn:
+            xk = rk = tk = None
+            mk = mq
+        else:
+            xk, rk, tk, mk = flat(keys)
+        out = GF.gta_multi_head_attention(
+            xq,
+            xk,
+            rq,
+            tq,
+            rk,
+            tk,
+            self.head_type,
+            self.num_heads,
+            self.q_proj.weight,
+            self.q_proj.bias,
+            self.k_proj.weight,
+            self.k_proj.bias,
+            self.v_proj.weight,
+            self.v_proj.bias,
+            self.out_proj.weight,
+            self.out_proj.bias,
+            point_similarity=self.point_similarity,
+            distance_scale=self.log_distance_scale.to(xq.dtype).exp(),
+            query_mask=mq,
+            key_mask=mk,
+            causal=causal,
+            dropout_p=self.dropout if self.training else 0.0,
+        ).reshape(*lead, nq, self.output_type.dim)
+        return queries.with_features(out, self.output_type)

@@ -1,0 +1,302 @@
+"""Pre-norm SE(3) geometric transformer blocks and stacks (encoder and decoder).
+
+Every block is residual in the canonical features, ``x + f(norm(x))``, and never changes the
+tokens' poses or masks. The attention is :class:`~geotok.nn.GTAttention`, the feed-forward part a
+:class:`~geotok.nn.GeometricFeedForward` and the normalization a
+:class:`~geotok.nn.GeometricLayerNorm`, so whole stacks are SE(3)-equivariant: moving every pose
+by one ``g`` leaves every output feature unchanged.
+"""
+
+from __future__ import annotations
+
+from torch import nn
+
+from geotok.features import FeatureType
+from geotok.nn.attention import GTAttention, as_feature_type, check_tokens
+from geotok.nn.feedforward import GeometricFeedForward
+from geotok.nn.norm import GeometricLayerNorm
+from geotok.tokens import GeometricTokens
+
+__all__ = [
+    "GeometricTransformerEncoderLayer",
+    "GeometricTransformerEncoder",
+    "GeometricTransformerDecoderLayer",
+    "GeometricTransformerDecoder",
+]
+
+
+def _check_layers(num_layers: int) -> int:
+    if isinstance(num_layers, bool) or not isinstance(num_layers, int) or num_layers < 1:
+        raise ValueError(f"num_layers: expected a positive int, got {num_layers!r}")
+    return num_layers
+
+
+def _check_dropout(p: float, name: str) -> float:
+    if not 0.0 <= float(p) < 1.0:
+        raise ValueError(f"{name}: expected a probability in [0, 1), got {p}")
+    return float(p)
+
+
+class GeometricTransformerEncoderLayer(nn.Module):
+    """Pre-norm encoder block: GTA self-attention, then a token-wise feed-forward network.
+
+    ``x = x + attn(norm1(x)); x = x + ffn(norm2(x))`` on the canonical features.
+
+    Args:
+        feature_type: type of the token features (input and output).
+        num_heads: attention heads.
+        head_type: per-head type (default ``feature_type.per_head(num_heads)``).
+        hidden_dim: feed-forward hidden width (default ``4 * feature_type.dim``).
+        activation: feed-forward activation (``"gelu"``, ``"relu"``, ``"silu"``, ``"mish"``).
+        point_similarity: ``"distance"`` (exact SE(3) equivariance) or ``"dot"``; see
+            :class:`~geotok.nn.GTAttention`.
+        distance_scale: initial ``gamma`` of the distance term.
+        learn_distance_scale: learn ``gamma``.
+        dropout: dropout on both residual branches (training only).
+        attention_dropout: dropout on the attention weights (training only).
+        norm_eps: epsilon of the layer norms.
+    """
+
+    def __init__(
+        self,
+        feature_type: FeatureType | str,
+        num_heads: int = 8,
+        *,
+        head_type: FeatureType | str | None = None,
+        hidden_dim: int | None = None,
+        activation: str = "gelu",
+        point_similarity: str = "distance",
+        distance_scale: float = 1.0,
+        learn_distance_scale: bool = True,
+        dropout: float = 0.0,
+        attention_dropout: float = 0.0,
+        norm_eps: float = 1e-5,
+    ) -> None:
+        super().__init__()
+        self.feature_type = ft = as_feature_type(feature_type, "feature_type")
+        self.norm1 = GeometricLayerNorm(ft, eps=norm_eps)
+        self.self_attn = GTAttention(
+            ft,
+            ft,
+            num_heads,
+            head_type=head_type,
+            point_similarity=point_similarity,
+            distance_scale=distance_scale,
+            learn_distance_scale=learn_distance_scale,
+            dropout=attention_dropout,
+        )
+        self.norm2 = GeometricLayerNorm(ft, eps=norm_eps)
+        self.ffn = GeometricFeedForward(ft, hidden_dim, activation=activation, dropout=dropout)
+        self.dropout = nn.Dropout(_check_dropout(dropout, "dropout"))
+
+    def forward(self, tokens: GeometricTokens, *, causal: bool = False) -> GeometricTokens:
+        """Tokens ``(..., N)`` -> tokens ``(..., N)`` with the same poses and mask."""
+        check_tokens(tokens, "tokens", self.feature_type)
+        x = tokens.features + self.dropout(self.self_attn(self.norm1(tokens), causal=causal).features)
+        h = tokens.with_features(x)
+        x = x + self.dropout(self.ffn(self.norm2(h)).features)
+        return tokens.with_features(x)
+
+
+class GeometricTransformerEncoder(nn.Module):
+    """A stack of :class:`GeometricTransformerEncoderLayer` with an optional final norm.
+
+    Args:
+        feature_type: type of the token features.
+        num_layers: number of blocks.
+        num_heads: attention heads per block.
+        final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` after the last block.
+        head_type, hidden_dim, activation, point_similarity, distance_scale, learn_distance_scale,
+            dropout, attention_dropout, norm_eps: passed to every block.
+
+    Shapes:
+        tokens ``(..., N)`` -> tokens ``(..., N)`` (same poses and mask).
+    """
+
+    def __init__(
+        self,
+        feature_type: FeatureType | str,
+        num_layers: int,
+        num_heads: int = 8,
+        *,
+        head_type: FeatureType | str | None = None,
+        hidden_dim: int | None = None,
+        activation: str = "gelu",
+        point_similarity: str = "distance",
+        distance_scale: float = 1.0,
+        learn_distance_scale: bool = True,
+        dropout: float = 0.0,
+        attention_dropout: float = 0.0,
+        norm_eps: float = 1e-5,
+        final_norm: bool = True,
+    ) -> None:
+        super().__init__()
+        self.feature_type = ft = as_feature_type(feature_type, "feature_type")
+        self.layers = nn.ModuleList(
+            GeometricTransformerEncoderLayer(
+                ft,
+                num_heads,
+                head_type=head_type,
+                hidden_dim=hidden_dim,
+                activation=activation,
+                point_similarity=point_similarity,
+                distance_scale=distance_scale,
+                learn_distance_scale=learn_distance_scale,
+                dropout=dropout,
+                attention_dropout=attention_dropout,
+                norm_eps=norm_eps,
+            )
+            for _ in range(_check_layers(num_layers))
+        )
+        self.norm = GeometricLayerNorm(ft, eps=norm_eps) if final_norm else nn.Identity()
+
+    def forward(self, tokens: GeometricTokens, *, causal: bool = False) -> GeometricTokens:
+        """Run all blocks (``causal`` applies to every self-attention)."""
+        check_tokens(tokens, "tokens", self.feature_type)
+        for layer in self.layers:
+            tokens = layer(tokens, causal=causal)
+        return self.norm(tokens)
+
+
+class GeometricTransformerDecoderLayer(nn.Module):
+    """Pre-norm decoder block: causal GTA self-attention, GTA cross-attention to memory tokens, FFN.
+
+    ``x = x + self_attn(norm1(x)); x = x + cross_attn(norm2(x), memory); x = x + ffn(norm3(x))``.
+    The memory (e.g. the encoder's output tokens) may have another feature type and its own mask.
+
+    Args:
+        feature_type: type of the decoded tokens (input and output).
+        memory_type: type of the memory tokens (default ``feature_type``).
+        num_heads: attention heads (self- and cross-attention).
+        head_type: per-head type of both attentions (default ``feature_type.per_head(num_heads)``).
+        causal: default for :meth:`forward`: token ``t`` attends to tokens ``<= t`` in self-attention.
+        hidden_dim, activation, point_similarity, distance_scale, learn_distance_scale, dropout,
+            attention_dropout, norm_eps: as in :class:`GeometricTransformerEncoderLayer`.
+    """
+
+    def __init__(
+        self,
+        feature_type: FeatureType | str,
+        memory_type: FeatureType | str | None = None,
+        num_heads: int = 8,
+        *,
+        head_type: FeatureType | str | None = None,
+        causal: bool = True,
+        hidden_dim: int | None = None,
+        activation: str = "gelu",
+        point_similarity: str = "distance",
+        distance_scale: float = 1.0,
+        learn_distance_scale: bool = True,
+        dropout: float = 0.0,
+        attention_dropout: float = 0.0,
+        norm_eps: float = 1e-5,
+    ) -> None:
+        super().__init__()
+        self.feature_type = ft = as_feature_type(feature_type, "feature_type")
+        self.memory_type = ft if memory_type is None else as_feature_type(memory_type, "memory_type")
+        self.causal = bool(causal)
+        attn_kw = dict(
+            head_type=head_type,
+            point_similarity=point_similarity,
+            distance_scale=distance_scale,
+            learn_distance_scale=learn_distance_scale,
+            dropout=attention_dropout,
+        )
+        self.norm1 = GeometricLayerNorm(ft, eps=norm_eps)
+        self.self_attn = GTAttention(ft, ft, num_heads, **attn_kw)
+        self.norm2 = GeometricLayerNorm(ft, eps=norm_eps)
+        self.cross_attn = GTAttention(ft, self.memory_type, num_heads, **attn_kw)
+        self.norm3 = GeometricLayerNorm(ft, eps=norm_eps)
+        self.ffn = GeometricFeedForward(ft, hidden_dim, activation=activation, dropout=dropout)
+        self.dropout = nn.Dropout(_check_dropout(dropout, "dropout"))
+
+    def forward(
+        self, tokens: GeometricTokens, memory: GeometricTokens, *, causal: bool | None = None
+    ) -> GeometricTokens:
+        """Tokens ``(..., N)`` attending to memory ``(..., M)`` -> tokens ``(..., N)``.
+
+        Args:
+            tokens: decoded tokens of ``feature_type``.
+            memory: memory tokens of ``memory_type`` with the same batch shape.
+            causal: override the constructor's ``causal``.
+        """
+        check_tokens(tokens, "tokens", self.feature_type)
+        check_tokens(memory, "memory", self.memory_type)
+        causal = self.causal if causal is None else bool(causal)
+        x = tokens.features + self.dropout(self.self_attn(self.norm1(tokens), causal=causal).features)
+        h = tokens.with_features(x)
+        x = x + self.dropout(self.cross_attn(self.norm2(h), memory).features)
+        h = tokens.with_features(x)
+        x = x + self.dropout(self.ffn(self.norm3(h)).features)
+        return tokens.with_features(x)
+
+
+class GeometricTransformerDecoder(nn.Module):
+    """A stack of :class:`GeometricTransformerDecoderLayer` with an optional final norm.
+
+    Args:
+        feature_type: type of the decoded tokens.
+        num_layers: number of blocks.
+        memory_type: type of the memory tokens (default ``feature_type``).
+        num_heads: attention heads per block.
+        causal: default causal self-attention.
+        final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` after the last block.
+        head_type, hidden_dim, activation, point_similarity, distance_scale, learn_distance_scale,
+            dropout, attention_dropout, norm_eps: passed to every block.
+
+    Shapes:
+        tokens ``(..., N)``, memory ``(..., M)`` -> tokens ``(..., N)`` (same poses and mask).
+    """
+
+    def __init__(
+        self,
+        feature_type: FeatureType | str,
+        num_layers: int,
+        memory_type: FeatureType | str | None = None,
+        num_heads: int = 8,
+        *,
+        head_type: FeatureType | str | None = None,
+        causal: bool = True,
+        hidden_dim: int | None = None,
+        activation: str = "gelu",
+        point_similarity: str = "distance",
+        distance_scale: float = 1.0,
+        learn_distance_scale: bool = True,
+        dropout: float = 0.0,
+        attention_dropout: float = 0.0,
+        norm_eps: float = 1e-5,
+        final_norm: bool = True,
+    ) -> None:
+        super().__init__()
+        self.feature_type = ft = as_feature_type(feature_type, "feature_type")
+        self.memory_type = ft if memory_type is None else as_feature_type(memory_type, "memory_type")
+        self.causal = bool(causal)
+        self.layers = nn.ModuleList(
+            GeometricTransformerDecoderLayer(
+                ft,
+                self.memory_type,
+                num_heads,
+                head_type=head_type,
+                causal=causal,
+                hidden_dim=hidden_dim,
+                activation=activation,
+                point_similarity=point_similarity,
+                distance_scale=distance_scale,
+                learn_distance_scale=learn_distance_scale,
+                dropout=dropout,
+                attention_dropout=attention_dropout,
+                norm_eps=norm_eps,
+            )
+            for _ in range(_check_layers(num_layers))
+        )
+        self.norm = GeometricLayerNorm(ft, eps=norm_eps) if final_norm else nn.Identity()
+
+    def forward(
+        self, tokens: GeometricTokens, memory: GeometricTokens, *, causal: bool | None = None
+    ) -> GeometricTokens:
+        """Run all blocks against ``memory`` (``causal`` overrides the constructor's default)."""
+        check_tokens(tokens, "tokens", self.feature_type)
+        check_tokens(memory, "memory", self.memory_type)
+        for layer in self.layers:
+            tokens = layer(tokens, memory, causal=causal)
+        return self.norm(tokens)

@@ -1,0 +1,60 @@
+"""Public testing helpers: hypothesis strategies and equivariance checks.
+
+* :mod:`geotok.testing.strategies`: rotations (incl. near identity and near pi), SE(3) elements
+  (incl. large translations), batch shapes, dtypes, tensors.
+* :mod:`geotok.testing.equivariance`: group actions and :func:`assert_equivariant`.
+* :mod:`geotok.testing.tolerances`: the default tolerances per dtype.
+
+``geotok.testing.strategies`` needs `hypothesis <https://hypothesis.readthedocs.io>`_; it is
+imported lazily, so the equivariance checks work without it.
+"""
+
+from __future__ import annotations
+
+import importlib
+from typing import Any
+
+from geotok.testing.equivariance import (
+    EquivarianceReport,
+    GroupAction,
+    LeafError,
+    as_action,
+    assert_equivariant,
+    assert_invariant,
+    by_representation,
+    check_equivariance,
+    invariant,
+    left_multiply_poses,
+    rotate_vectors,
+    transform_points,
+    transform_tokens,
+)
+from geotok.testing.tolerances import TOLERANCES, Tolerance, default_tolerance
+
+__all__ = [
+    "EquivarianceReport",
+    "GroupAction",
+    "LeafError",
+    "TOLERANCES",
+    "Tolerance",
+    "as_action",
+    "assert_equivariant",
+    "assert_invariant",
+    "by_representation",
+    "check_equivariance",
+    "default_tolerance",
+    "invariant",
+    "left_multiply_poses",
+    "rotate_vectors",
+    "strategies",
+    "transform_points",
+    "transform_tokens",
+]
+
+
+def __getattr__(name: str) -> Any:
+    if name == "strategies":
+        module = importlib.import_module("geotok.testing.strategies")
+        globals()["strategies"] = module
+        return module
+    raise AttributeError(f"module 'geotok.testing' has no attribute {name!r}")

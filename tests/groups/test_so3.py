@@ -1,0 +1,425 @@
+"""Properties of geotok.groups.so3: round trips, scipy cross-checks, metric, projection, sampling."""
+
+from __future__ import annotations
+
+import math
+import warnings
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from geotok.groups import so3
+from geotok.testing import strategies as gst
+
+F64 = torch.float64
+EYE = torch.eye(3, dtype=F64)
+
+EULER_SEQS = [a + b + c for a in "xyz" for b in "xyz" for c in "xyz" if a != b and b != c]
+ALL_EULER_SEQS = EULER_SEQS + [s.upper() for s in EULER_SEQS]
+
+
+def assert_rotation(R: torch.Tensor, atol: float = 1e-12) -> None:
+    Rd = R.to(F64)
+    assert torch.allclose(Rd.transpose(-1, -2) @ Rd, EYE.expand_as(Rd), atol=atol)
+    assert torch.allclose(torch.linalg.det(Rd), torch.ones(Rd.shape[:-2], dtype=F64), atol=atol)
+
+
+def angle_of(R: torch.Tensor) -> torch.Tensor:
+    return torch.linalg.vector_norm(so3.so3_log(R), dim=-1)
+
+
+@st.composite
+def rotvecs(draw, batch_shape=(), max_angle=math.pi):
+    """Rotation vectors with angles in [0, max_angle]: generic, tiny and just below pi."""
+    shape = tuple(batch_shape)
+    n = math.prod(shape)
+    axis = draw(gst.tensors((n, 3)))
+    axis = axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True).clamp_min(1e-12)
+    kind = draw(st.sampled_from(["generic", "tiny", "near_pi", "zero"]))
+    gen = torch.Generator().manual_seed(draw(gst.seeds()))
+    u = torch.rand(n, generator=gen, dtype=F64)
+    if kind == "generic":
+        ang = u * max_angle
+    elif kind == "tiny":
+        ang = torch.exp(math.log(1e-12) + u * (math.log(1e-2) - math.log(1e-12)))
+    elif kind == "near_pi":
+        ang = max_angle - torch.exp(math.log(1e-9) + u * (math.log(1e-2) - math.log(1e-9)))
+    else:
+        ang = torch.zeros(n, dtype=F64)
+    return (axis * ang.unsqueeze(-1)).reshape(shape + (3,))
+
+
+# ------------------------------------------------------------------------------------------------
+# quaternions
+# ------------------------------------------------------------------------------------------------
+
+
+@given(gst.rotations(batch_shape=gst.batch_shapes(max_dims=2)))
+def test_matrix_quat_wxyz_round_trip(R):
+    q = so3.matrix_to_quat_wxyz(R)
+    assert q.shape == R.shape[:-2] + (4,)
+    assert torch.all(q[..., 0] >= 0)
+    assert torch.allclose(torch.linalg.vector_norm(q, dim=-1), torch.ones(q.shape[:-1], dtype=F64), atol=1e-14)
+    assert torch.allclose(so3.quat_wxyz_to_matrix(q), R, atol=1e-14)
+
+
+@given(gst.unit_quaternions(batch_shape=gst.batch_shapes(max_dims=2)))
+def test_quat_wxyz_matrix_round_trip(q):
+    R = so3.quat_wxyz_to_matrix(q)
+    assert_rotation(R)
+    q2 = so3.matrix_to_quat_wxyz(R)
+    # equal to q up to the sign (w >= 0 picks the sign unless w == 0)
+    err = torch.minimum((q2 - q).abs().amax(-1), (q2 + q).abs().amax(-1))
+    assert torch.all(err < 1e-14)
+    canon = so3.quat_wxyz_canonical(q)
+    clear = canon[..., 0] > 1e-12
+    assert torch.allclose(q2[clear], canon[clear], atol=1e-14)
+
+
+@given(gst.unit_quaternions(order="xyzw", batch_shape=(3,)))
+def test_quat_xyzw_round_trip_and_reorder(q):
+    R = so3.quat_xyzw_to_matrix(q)
+    wxyz = so3.quat_xyzw_to_wxyz(q)
+    assert torch.equal(so3.quat_wxyz_to_xyzw(wxyz), q)
+    assert torch.allclose(so3.quat_wxyz_to_matrix(wxyz), R, atol=1e-15)
+    q2 = so3.matrix_to_quat_xyzw(R)
+    assert torch.all(q2[..., 3] >= 0)
+    assert torch.allclose(so3.quat_xyzw_to_matrix(q2), R, atol=1e-14)
+
+
+@given(gst.unit_quaternions(order="xyzw", batch_shape=(4,)))
+def test_quat_xyzw_matches_scipy(q):
+    ours = so3.quat_xyzw_to_matrix(q).numpy()
+    ref = Rotation.from_quat(q.numpy()).as_matrix()
+    np.testing.assert_allclose(ours, ref, atol=1e-14)
+    back = so3.matrix_to_quat_xyzw(torch.from_numpy(ref)).numpy()
+    ref_q = Rotation.from_matrix(ref).as_quat(canonical=True)
+    ambiguous = np.abs(ref_q[:, 3]) < 1e-12  # angle pi: both signs have w = 0
+    np.testing.assert_allclose(back[~ambiguous], ref_q[~ambiguous], atol=1e-14)
+    np.testing.assert_allclose(np.minimum(np.abs(back - ref_q), np.abs(back + ref_q)).max(-1), 0, atol=1e-14)
+
+
+@given(gst.unit_quaternions(batch_shape=(3,)), gst.unit_quaternions(batch_shape=(3,)))
+def test_quat_multiply_is_homomorphism(q1, q2):
+    R12 = so3.quat_wxyz_to_matrix(so3.quat_wxyz_multiply(q1, q2))
+    assert torch.allclose(R12, so3.quat_wxyz_to_matrix(q1) @ so3.quat_wxyz_to_matrix(q2), atol=1e-14)
+    ident = so3.quat_wxyz_multiply(q1, so3.quat_wxyz_conjugate(q1))
+    assert torch.allclose(ident, torch.tensor([1.0, 0, 0, 0], dtype=F64).expand_as(ident), atol=1e-15)
+
+
+@given(rotvecs(batch_shape=(4,)))
+def test_rotvec_quat_round_trip(w):
+    q = so3.rotvec_to_quat_wxyz(w)
+    assert torch.allclose(so3.quat_wxyz_to_matrix(q), so3.so3_exp(w), atol=1e-14)
+    w2 = so3.quat_wxyz_to_rotvec(q)
+    ang = torch.linalg.vector_norm(w, dim=-1)
+    ok = ang < math.pi - 1e-7
+    assert torch.allclose(w2[ok], w[ok], atol=1e-12)
+    assert torch.allclose(so3.so3_exp(w2), so3.so3_exp(w), atol=1e-13)
+
+
+def test_quaternion_conventions_explicit():
+    # 90 degrees about z: (w, x, y, z) = (cos 45, 0, 0, sin 45)
+    c = math.sqrt(0.5)
+    Rz = torch.tensor([[0.0, -1, 0], [1, 0, 0], [0, 0, 1]], dtype=F64)
+    assert torch.allclose(so3.quat_wxyz_to_matrix(torch.tensor([c, 0, 0, c], dtype=F64)), Rz, atol=1e-15)
+    assert torch.allclose(so3.quat_xyzw_to_matrix(torch.tensor([0, 0, c, c], dtype=F64)), Rz, atol=1e-15)
+    assert torch.allclose(so3.matrix_to_quat_wxyz(Rz), torch.tensor([c, 0, 0, c], dtype=F64), atol=1e-15)
+    # w < 0 input maps to the same rotation; outputs are canonical (w >= 0)
+    assert torch.allclose(so3.quat_wxyz_to_matrix(torch.tensor([-c, 0, 0, -c], dtype=F64)), Rz, atol=1e-15)
+    # exactly pi: w = 0 and the largest component positive
+    q = so3.matrix_to_quat_wxyz(torch.diag(torch.tensor([-1.0, 1.0, -1.0], dtype=F64)))
+    assert torch.equal(q, torch.tensor([0.0, 0.0, 1.0, 0.0], dtype=F64))
+
+
+# ------------------------------------------------------------------------------------------------
+# exp / log
+# ------------------------------------------------------------------------------------------------
+
+
+@given(rotvecs(batch_shape=(5,)))
+def test_exp_matches_scipy_and_matrix_exp(w):
+    R = so3.so3_exp(w)
+    assert_rotation(R)
+    np.testing.assert_allclose(R.numpy(), Rotation.from_rotvec(w.numpy()).as_matrix(), atol=1e-14)
+    assert torch.allclose(R, torch.linalg.matrix_exp(so3.so3_hat(w)), atol=1e-13)
+
+
+@given(rotvecs(batch_shape=(5,)))
+def test_log_exp_round_trip(w):
+    w2 = so3.so3_log(so3.so3_exp(w))
+    ang = torch.linalg.vector_norm(w, dim=-1)
+    # below pi the log is unique; at pi - 1e-9 the axis is still exact to ~1e-7
+    ok = ang < math.pi - 1e-9
+    assert torch.allclose(w2[ok], w[ok], atol=1e-12, rtol=0)
+    # relative accuracy for tiny angles
+    tiny = (ang > 0) & (ang < 1e-3)
+    if tiny.any():
+        rel = (w2[tiny] - w[tiny]).norm(dim=-1) / ang[tiny]
+        assert torch.all(rel < 1e-9)
+    assert torch.allclose(so3.so3_exp(w2), so3.so3_exp(w), atol=1e-14)
+
+
+@pytest.mark.parametrize("delta", [0.0, 1e-12, 1e-9, 1e-6, 1e-4])
+def test_log_near_pi_is_exact(delta):
+    gen = torch.Generator().manual_seed(1)
+    axis = torch.nn.functional.normalize(torch.randn(64, 3, generator=gen, dtype=F64), dim=-1)
+    w = axis * (math.pi - delta)
+    w2 = so3.so3_log(so3.so3_exp(w))
+    assert torch.allclose(torch.linalg.vector_norm(w2, dim=-1), torch.full((64,), math.pi - delta, dtype=F64), atol=1e-13)
+    if delta >= 1e-9:
+        assert torch.allclose(w2, w, atol=1e-6 if delta < 1e-6 else 1e-9)
+    else:  # at pi, w and -w are the same rotation
+        err = torch.minimum((w2 - w).norm(dim=-1), (w2 + w).norm(dim=-1))
+        assert torch.all(err < 1e-6)
+    assert torch.allclose(so3.so3_exp(w2), so3.so3_exp(w), atol=1e-14)
+
+
+@given(gst.rotations(batch_shape=gst.batch_shapes(max_dims=2)))
+def test_exp_log_round_trip(R):
+    w = so3.so3_log(R)
+    assert torch.all(torch.linalg.vector_norm(w, dim=-1) <= math.pi + 1e-12)
+    assert torch.allclose(so3.so3_exp(w), R, atol=1e-13)
+
+
+@given(gst.rotations(batch_shape=(6,)))
+def test_log_matches_scipy(R):
+    ours = so3.so3_log(R).numpy()
+    ref = Rotation.from_matrix(R.numpy()).as_rotvec()
+    ang = np.linalg.norm(ref, axis=-1)
+    unique = ang < math.pi - 1e-6
+    np.testing.assert_allclose(ours[unique], ref[unique], atol=1e-12)
+    np.testing.assert_allclose(np.linalg.norm(ours, axis=-1), ang, atol=1e-12)
+
+
+@given(gst.tensors((4, 3)), gst.tensors((4, 3)))
+def test_hat_vee(w, v):
+    K = so3.so3_hat(w)
+    assert torch.allclose(K, -K.transpose(-1, -2))
+    assert torch.allclose((K @ v.unsqueeze(-1)).squeeze(-1), torch.linalg.cross(w, v, dim=-1), atol=1e-14)
+    assert torch.allclose(so3.so3_vee(K), w)
+
+
+def test_aliases():
+    assert so3.rotvec_to_matrix is so3.so3_exp
+    assert so3.matrix_to_rotvec is so3.so3_log
+
+
+# ------------------------------------------------------------------------------------------------
+# 6D and Euler angles
+# ------------------------------------------------------------------------------------------------
+
+
+@given(gst.rotations(batch_shape=gst.batch_shapes(max_dims=2)))
+def test_rot6d_round_trip(R):
+    d6 = so3.matrix_to_rot6d(R)
+    assert d6.shape == R.shape[:-2] + (6,)
+    assert torch.equal(d6[..., :3], R[..., :, 0]) and torch.equal(d6[..., 3:], R[..., :, 1])
+    assert torch.allclose(so3.rot6d_to_matrix(d6), R, atol=1e-14)
+
+
+@given(gst.tensors((8, 6)))
+def test_rot6d_gram_schmidt(d6):
+    R = so3.rot6d_to_matrix(d6)
+    assert_rotation(R, atol=1e-12)
+    a1, a2 = d6[..., :3], d6[..., 3:]
+    assert torch.allclose(R[..., :, 0], a1 / a1.norm(dim=-1, keepdim=True), atol=1e-12)
+    # the second column lies in the plane of a1, a2 on a2's side
+    assert torch.all((R[..., :, 1] * a2).sum(-1) >= -1e-12)
+    assert torch.allclose((R[..., :, 2] * a2).sum(-1), torch.zeros(8, dtype=F64), atol=1e-12)
+    # scale invariance
+    assert torch.allclose(so3.rot6d_to_matrix(3.0 * d6), R, atol=1e-12)
+
+
+@pytest.mark.parametrize("seq", ALL_EULER_SEQS)
+def test_euler_matches_scipy(seq):
+    gen = torch.Generator().manual_seed(sum(map(ord, seq)))
+    angles = (torch.rand(200, 3, generator=gen, dtype=F64) * 2 - 1) * math.pi
+    R = so3.euler_to_matrix(angles, seq)
+    ref = Rotation.from_euler(seq, angles.numpy()).as_matrix()
+    np.testing.assert_allclose(R.numpy(), ref, atol=1e-14)
+    ours = so3.matrix_to_euler(R, seq).numpy()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        ref_angles = Rotation.from_matrix(ref).as_euler(seq)
+    diff = np.angle(np.exp(1j * (ours - ref_angles)))  # modulo 2 pi
+    np.testing.assert_allclose(diff, 0, atol=1e-10)
+    np.testing.assert_allclose(so3.euler_to_matrix(torch.from_numpy(ours), seq).numpy(), ref, atol=1e-13)
+
+
+@pytest.mark.parametrize("seq", ["xyz", "ZYX", "zxz", "XYX"])
+def test_euler_gimbal_lock_matches_scipy(seq):
+    proper = seq[0].lower() == seq[2].lower()
+    mids = [0.0, math.pi] if proper else [math.pi / 2, -math.pi / 2]
+    gen = torch.Generator().manual_seed(3)
+    for mid in mids:
+        angles = (torch.rand(20, 3, generator=gen, dtype=F64) * 2 - 1) * math.pi
+        angles[:, 1] = mid
+        R = so3.euler_to_matrix(angles, seq)
+        ours = so3.matrix_to_euler(R, seq)
+        assert torch.allclose(so3.euler_to_matrix(ours, seq), R, atol=1e-12)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            ref = Rotation.from_matrix(R.numpy()).as_euler(seq)
+        np.testing.assert_allclose(np.angle(np.exp(1j * (ours.numpy() - ref))), 0, atol=1e-6)
+
+
+@given(gst.rotations(batch_shape=(6,)), st.sampled_from(ALL_EULER_SEQS))
+def test_euler_round_trip(R, seq):
+    e = so3.matrix_to_euler(R, seq)
+    assert torch.all(e.abs() <= math.pi + 1e-12)
+    err = (so3.euler_to_matrix(e, seq) - R).abs().amax((-1, -2))
+    # like scipy, a middle angle within 1e-7 of a singular value counts as gimbal lock (third angle 0),
+    # which costs up to ~1e-7 in the reconstruction
+    mid = e[..., 1]
+    sing = [0.0, math.pi, -math.pi] if seq[0].lower() == seq[2].lower() else [math.pi / 2, -math.pi / 2]
+    near_lock = torch.stack([(mid - s).abs() for s in sing]).amin(0) < 1e-6
+    assert torch.all(err[~near_lock] < 1e-12)
+    assert torch.all(err[near_lock] < 1e-6)
+
+
+def test_euler_semantics():
+    a = torch.tensor([0.3, -0.7, 1.1], dtype=F64)
+    Rx, Ry, Rz = (so3.so3_exp(torch.eye(3, dtype=F64)[i] * a[i]) for i in range(3))
+    assert torch.allclose(so3.euler_to_matrix(a, "XYZ"), Rx @ Ry @ Rz, atol=1e-15)  # intrinsic
+    assert torch.allclose(so3.euler_to_matrix(a, "xyz"), Rz @ Ry @ Rx, atol=1e-15)  # extrinsic
+
+
+@pytest.mark.parametrize("seq", ["xy", "xyzx", "xxy", "xYz", "abc", "XXZ"])
+def test_euler_bad_seq(seq):
+    with pytest.raises(ValueError, match="seq"):
+        so3.euler_to_matrix(torch.zeros(3, dtype=F64), seq)
+    with pytest.raises(ValueError, match="seq"):
+        so3.matrix_to_euler(EYE, seq)
+
+
+# ------------------------------------------------------------------------------------------------
+# geodesic angle, projection, sampling, slerp
+# ------------------------------------------------------------------------------------------------
+
+
+@given(gst.rotations(batch_shape=(4,)), gst.rotations(batch_shape=(4,)), gst.rotations(batch_shape=(4,)))
+def test_geodesic_angle(R1, R2, Q):
+    ang = so3.geodesic_angle(R1, R2)
+    assert torch.all((ang >= 0) & (ang <= math.pi))
+    ref = Rotation.from_matrix((R1.transpose(-1, -2) @ R2).numpy()).magnitude()
+    np.testing.assert_allclose(ang.numpy(), ref, atol=1e-12)
+    assert torch.allclose(so3.geodesic_angle(R2, R1), ang, atol=1e-13)
+    # bi-invariance
+    assert torch.allclose(so3.geodesic_angle(Q @ R1, Q @ R2), ang, atol=1e-12)
+    assert torch.allclose(so3.geodesic_angle(R1 @ Q, R2 @ Q), ang, atol=1e-12)
+    assert torch.allclose(so3.geodesic_angle(R1, R1), torch.zeros(4, dtype=F64), atol=1e-15)
+
+
+@given(rotvecs(batch_shape=(4,)))
+def test_geodesic_angle_small_and_near_pi(w):
+    ang = so3.geodesic_angle(EYE, so3.so3_exp(w))
+    # accurate in absolute terms everywhere, relatively for small angles (no acos)
+    assert torch.allclose(ang, torch.linalg.vector_norm(w, dim=-1), atol=1e-14, rtol=1e-10)
+
+
+@given(gst.rotations(batch_shape=(4,)), gst.tensors((4, 3, 3), scale=0.3))
+def test_project_to_so3(R, noise):
+    assert torch.allclose(so3.project_to_so3(R), R, atol=1e-13)
+    M = R + noise
+    P = so3.project_to_so3(M)
+    assert_rotation(P)
+    # closest rotation in Frobenius norm: no better than P among nearby candidates
+    gen = torch.Generator().manual_seed(0)
+    for _ in range(5):
+        Q = P @ so3.so3_exp(0.05 * torch.randn(4, 3, generator=gen, dtype=F64))
+        assert torch.all((M - P).square().sum((-1, -2)) <= (M - Q).square().sum((-1, -2)) + 1e-12)
+    # a reflection projects to a rotation
+    assert_rotation(so3.project_to_so3(-R))
+
+
+def test_random_rotation_haar():
+    gen = torch.Generator().manual_seed(0)
+    R = so3.random_rotation((20000,), generator=gen, dtype=F64)
+    assert_rotation(R)
+    # Haar: E[R] = 0 and the angle has CDF (t - sin t) / pi
+    assert R.mean(0).abs().max() < 0.02
+    ang = angle_of(R)
+    for t in [0.5, 1.0, 2.0, 2.8]:
+        assert abs(float((ang <= t).double().mean()) - (t - math.sin(t)) / math.pi) < 0.015
+
+
+def test_random_rotation_options():
+    a = so3.random_rotation((2, 3), generator=torch.Generator().manual_seed(5), dtype=torch.float32)
+    b = so3.random_rotation((2, 3), generator=torch.Generator().manual_seed(5), dtype=torch.float32)
+    assert a.shape == (2, 3, 3, 3) and a.dtype == torch.float32
+    assert torch.equal(a, b)
+    assert so3.random_rotation().shape == (3, 3)
+    assert so3.random_rotation(4).shape == (4, 3, 3)
+    q = so3.random_quat_wxyz((100,), generator=torch.Generator().manual_seed(1), dtype=F64)
+    assert torch.all(q[:, 0] >= 0)
+
+
+@given(gst.rotations(batch_shape=(3,)), gst.rotations(batch_shape=(3,)), st.floats(0, 1))
+def test_slerp(R0, R1, t):
+    assert torch.allclose(so3.slerp(R0, R1, 0.0), R0, atol=1e-14)
+    assert torch.allclose(so3.slerp(R0, R1, 1.0), R1, atol=1e-12)
+    Rt = so3.slerp(R0, R1, t)
+    assert_rotation(Rt)
+    total = so3.geodesic_angle(R0, R1)
+    assert torch.allclose(so3.geodesic_angle(R0, Rt), t * total, atol=1e-10)
+    assert torch.allclose(so3.geodesic_angle(Rt, R1), (1 - t) * total, atol=1e-10)
+    # per-element t
+    tt = torch.tensor([0.0, t, 1.0], dtype=F64)
+    Rb = so3.slerp(R0, R1, tt)
+    assert torch.allclose(Rb[0], R0[0], atol=1e-14) and torch.allclose(Rb[2], R1[2], atol=1e-12)
+
+
+# ------------------------------------------------------------------------------------------------
+# dtypes, shapes, bad inputs
+# ------------------------------------------------------------------------------------------------
+
+
+@given(gst.rotations(dtype=torch.float32, batch_shape=gst.batch_shapes(max_dims=2)))
+def test_float32(R):
+    for out in [so3.so3_exp(so3.so3_log(R)), so3.quat_wxyz_to_matrix(so3.matrix_to_quat_wxyz(R)),
+                so3.rot6d_to_matrix(so3.matrix_to_rot6d(R)), so3.project_to_so3(R)]:  # fmt: skip
+        assert out.dtype == torch.float32 and out.shape == R.shape
+        assert torch.allclose(out, R, atol=2e-6)
+
+
+@pytest.mark.parametrize(
+    "fn, shape, name",
+    [
+        (so3.matrix_to_quat_wxyz, (3, 4), "R"),
+        (so3.so3_log, (2, 2), "R"),
+        (so3.so3_exp, (4,), "rotvec"),
+        (so3.quat_wxyz_to_matrix, (3,), "q"),
+        (so3.quat_xyzw_to_matrix, (5,), "q"),
+        (so3.rot6d_to_matrix, (3, 3), "d6"),
+        (so3.matrix_to_rot6d, (6,), "R"),
+        (so3.so3_hat, (2,), "w"),
+        (so3.project_to_so3, (4, 4), "M"),
+    ],
+)
+def test_bad_shapes(fn, shape, name):
+    with pytest.raises(ValueError, match=rf"^{name} must have shape"):
+        fn(torch.zeros(shape, dtype=F64))
+
+
+def test_bad_quaternions():
+    with pytest.raises(ValueError, match="q must be unit quaternions"):
+        so3.quat_wxyz_to_matrix(torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=F64))
+    with pytest.raises(ValueError, match="q must be finite"):
+        so3.quat_xyzw_to_matrix(torch.tensor([0.0, 0.0, 0.0, float("nan")], dtype=F64))
+    # validate=False normalizes instead
+    R = so3.quat_wxyz_to_matrix(torch.tensor([2.0, 0.0, 0.0, 2.0], dtype=F64), validate=False)
+    assert_rotation(R)
+
+
+def test_bad_types():
+    with pytest.raises(TypeError, match="R must be a floating-point tensor"):
+        so3.so3_log(torch.eye(3, dtype=torch.int64))
+    with pytest.raises(TypeError, match="rotvec must be a torch.Tensor"):
+        so3.so3_exp([0.0, 0.0, 1.0])
+    with pytest.raises(ValueError, match="M must be finite"):
+        so3.project_to_so3(torch.full((3, 3), float("nan")))

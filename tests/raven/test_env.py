@@ -1,0 +1,230 @@
+"""RavenSimEnv: the observation contract, absolute end-effector actions, seeding, states, corrupted frames."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from scipy.spatial.transform import Rotation  # noqa: E402
+
+from raven.sim import cameras as C  # noqa: E402
+from raven.sim.env import RavenSimEnv, make, matrix_to_quat_wxyz, quat_wxyz_to_matrix  # noqa: E402
+
+H, W = 40, 48
+
+
+@pytest.fixture(scope="module")
+def lift():
+    env = make("Lift", height=H, width=W, seed=0)
+    yield env
+    env.close()
+
+
+@pytest.fixture(scope="module")
+def lift_fast():
+    env = make("Lift", render=False, seed=0)
+    yield env
+    env.close()
+
+
+def _target(pos, rot, gripper=-1.0):
+    return {"target_pos": np.asarray(pos, float), "target_quat_wxyz": matrix_to_quat_wxyz(rot), "gripper": [gripper]}
+
+
+def test_observation_contract(lift):
+    obs = lift.reset(seed=1)
+    assert set(obs) == {"cameras", "robots"}
+    assert list(obs["cameras"]) == ["agentview", "robot0_eye_in_hand"]
+    for cam in obs["cameras"].values():
+        assert set(cam) == {"rgb", "intrinsics", "extrinsics", "model", "distortion"}
+        assert cam["rgb"].dtype == np.uint8 and cam["rgb"].shape == (H, W, 3) and cam["rgb"].flags.c_contiguous
+        assert cam["intrinsics"].dtype == np.float64 and cam["intrinsics"].shape == (3, 3)
+        assert cam["extrinsics"].dtype == np.float64 and cam["extrinsics"].shape == (4, 4)
+        np.testing.assert_array_equal(cam["extrinsics"][3], [0, 0, 0, 1])
+        assert cam["model"] == "pinhole" and cam["distortion"] is None
+    rob = obs["robots"]["robot0"]
+    assert set(rob) == {"eef_pos", "eef_quat_wxyz", "gripper"}
+    assert rob["eef_pos"].shape == (3,) and rob["eef_quat_wxyz"].shape == (4,) and rob["gripper"].shape == (2,)
+    q = rob["eef_quat_wxyz"]
+    assert np.linalg.norm(q) == pytest.approx(1.0, abs=1e-9) and q[0] >= 0
+    # the EE pose is the grip site's, the frame the OSC drives; robosuite reports it in xyzw as eef_quat_site
+    site = lift.env.robots[0].eef_site_id["right"]
+    np.testing.assert_allclose(rob["eef_pos"], lift.sim.data.site_xpos[site], atol=1e-12)
+    np.testing.assert_allclose(quat_wxyz_to_matrix(q), lift.sim.data.site_xmat[site].reshape(3, 3), atol=1e-9)
+    rs = lift.env._get_observations(force_update=True)
+    xyzw = rs["robot0_eef_quat_site"]
+    assert abs(abs(np.dot(q, xyzw[[3, 0, 1, 2]])) - 1.0) < 1e-6
+    np.testing.assert_allclose(rob["gripper"], rs["robot0_gripper_qpos"], atol=1e-12)
+
+
+def test_no_render_observations_have_camera_parameters_only(lift_fast):
+    obs = lift_fast.reset(seed=0)
+    for cam in obs["cameras"].values():
+        assert "rgb" not in cam and cam["intrinsics"].shape == (3, 3)
+    with pytest.raises(RuntimeError, match="render=False"):
+        lift_fast.render("agentview")
+
+
+def test_seeded_reset_is_reproducible(lift_fast):
+    def cube():
+        return np.array(lift_fast.sim.data.body_xpos[lift_fast.env.cube_body_id])
+
+    lift_fast.reset(seed=11)
+    a = cube()
+    lift_fast.reset(seed=12)
+    b = cube()
+    lift_fast.reset(seed=11)
+    np.testing.assert_allclose(cube(), a, atol=1e-12)
+    assert np.linalg.norm(a - b) > 1e-4
+
+
+@pytest.mark.parametrize("mode", ["delta", "absolute"])
+@pytest.mark.parametrize("robot", ["Panda", "UR5e"])
+def test_commanded_target_is_reached(robot, mode):
+    env = make("Lift", robots=robot, render=False, control_mode=mode)
+    try:
+        env.reset(seed=2)
+        pos, rot = env.eef_pose()
+        target = pos + np.array([0.06, -0.05, -0.08])
+        target_rot = Rotation.from_rotvec([0.0, 0.0, 0.4]).as_matrix() @ Rotation.from_rotvec([0.15, 0, 0]).as_matrix() @ rot
+        for _ in range(40):
+            env.step({"robot0": _target(target, target_rot)})
+        p, R = env.eef_pose()
+        assert np.linalg.norm(p - target) < 0.006, (robot, mode, p - target)
+        assert Rotation.from_matrix(R.T @ target_rot).magnitude() < np.deg2rad(2.0)
+    finally:
+        env.close()
+
+
+def test_delta_mode_rate_limit(lift_fast):
+    lift_fast.reset(seed=0)
+    pos, rot = lift_fast.eef_pose()
+    cmd = lift_fast.command({"robot0": _target(pos + [0.3, 0.1, 0.0], rot, 1.0)})
+    assert cmd.shape == (7,)
+    # far target: uniformly scaled into the unit box, direction kept, gripper passed through
+    assert np.max(np.abs(cmd[:3])) == pytest.approx(1.0)
+    np.testing.assert_allclose(cmd[:3] / np.linalg.norm(cmd[:3]), np.array([3, 1, 0]) / np.sqrt(10), atol=1e-9)
+    assert cmd[6] == 1.0
+    # near target: exactly the offset in units of the 0.05 m per-step limit (Lift: base axes = world axes)
+    cmd = lift_fast.command({"robot0": _target(pos + [0.01, -0.02, 0.005], rot)})
+    np.testing.assert_allclose(cmd[:3], [0.2, -0.4, 0.1], atol=1e-9)
+    np.testing.assert_allclose(cmd[3:6], 0.0, atol=1e-9)
+
+
+def test_two_arm_targets_with_rotated_bases():
+    env = make("TwoArmLift", render=False)
+    try:
+        env.reset(seed=0)
+        assert env.robot_names == ["robot0", "robot1"]
+        # the bases face each other: their frames are rotated about z, not the world's
+        for name in env.robot_names:
+            _, base_rot = env.base_pose(name)
+            assert abs(base_rot[0, 0]) < 0.1
+        targets = {}
+        for name, off in zip(env.robot_names, ([0.04, 0.03, -0.05], [-0.03, -0.04, -0.04])):
+            pos, rot = env.eef_pose(name)
+            targets[name] = (pos + np.array(off), Rotation.from_rotvec([0, 0, -0.3]).as_matrix() @ rot)
+        for _ in range(40):
+            env.step({n: _target(*targets[n]) for n in env.robot_names})
+        for name in env.robot_names:
+            p, R = env.eef_pose(name)
+            assert np.linalg.norm(p - targets[name][0]) < 0.006, (name, p - targets[name][0])
+            assert Rotation.from_matrix(R.T @ targets[name][1]).magnitude() < np.deg2rad(2.0)
+    finally:
+        env.close()
+
+
+def test_bad_actions_raise(lift_fast):
+    lift_fast.reset(seed=0)
+    pos, rot = lift_fast.eef_pose()
+    good = _target(pos, rot)
+    with pytest.raises(ValueError, match="keys"):
+        lift_fast.step({"robot1": good})
+    with pytest.raises(ValueError, match="target_pos"):
+        lift_fast.step({"robot0": {**good, "target_pos": [0.0, 0.0]}})
+    with pytest.raises(ValueError, match="unit quaternion"):
+        lift_fast.step({"robot0": {**good, "target_quat_wxyz": [1.0, 1.0, 0.0, 0.0]}})
+    with pytest.raises(ValueError, match="finite"):
+        lift_fast.step({"robot0": {**good, "target_pos": [np.nan, 0.0, 1.0]}})
+    with pytest.raises(TypeError, match="action"):
+        lift_fast.step([1, 2, 3])
+
+
+def test_bad_construction_raises():
+    with pytest.raises(ValueError, match="task"):
+        make("NoSuchTask")
+    with pytest.raises(ValueError, match="cameras"):
+        make("Lift", cameras=["no_such_camera"], render=False)
+    with pytest.raises(ValueError, match="robots"):
+        make("TwoArmLift", robots=["Panda"], render=False)
+    with pytest.raises(ValueError, match="control_mode"):
+        make("Lift", control_mode="velocity", render=False)
+
+
+def test_success_flag_and_horizon(lift_fast):
+    lift_fast.reset(seed=0)
+    assert not lift_fast.check_success()
+    # lift the cube by moving it in the sim: the success flag is robosuite's _check_success
+    sim = lift_fast.sim
+    joint = lift_fast.env.cube.joints[0]
+    qpos = sim.data.get_joint_qpos(joint).copy()
+    qpos[2] += 0.2
+    sim.data.set_joint_qpos(joint, qpos)
+    sim.forward()
+    assert lift_fast.check_success()
+    env = make("Lift", render=False, horizon=3)
+    try:
+        env.reset(seed=0)
+        dones = [env.step(env.hold_action())[2] for _ in range(3)]
+        assert dones == [False, False, True]
+    finally:
+        env.close()
+
+
+def test_sim_state_round_trip(lift_fast):
+    lift_fast.reset(seed=4)
+    state = lift_fast.get_sim_state()
+    obs0 = lift_fast.observe()
+    pos, rot = lift_fast.eef_pose()
+    for _ in range(5):
+        lift_fast.step({"robot0": _target(pos + [0.05, 0, 0], rot)})
+    assert np.linalg.norm(lift_fast.observe()["robots"]["robot0"]["eef_pos"] - obs0["robots"]["robot0"]["eef_pos"]) > 0.01
+    obs1 = lift_fast.set_sim_state(state)
+    np.testing.assert_allclose(obs1["robots"]["robot0"]["eef_pos"], obs0["robots"]["robot0"]["eef_pos"], atol=1e-9)
+
+
+def test_corrupted_frame_is_rerendered(lift):
+    lift.reset(seed=0)
+    real = lift._render_opengl
+    noise = np.random.default_rng(1).integers(0, 256, size=(H, W, 3), dtype=np.uint8)
+    calls = {"n": 0}
+
+    def flaky(camera, height, width):
+        calls["n"] += 1
+        return noise if calls["n"] == 1 else real(camera, height, width)
+
+    before = lift.corrupted_frames
+    lift._raw_render = flaky
+    try:
+        obs = lift.observe()
+    finally:
+        lift._raw_render = real
+    assert lift.corrupted_frames == before + 1
+    first = obs["cameras"]["agentview"]["rgb"]
+    assert not C.is_corrupted_frame(first)
+    np.testing.assert_array_equal(first, lift.render("agentview"))
+
+    lift._raw_render = lambda camera, height, width: noise
+    try:
+        with pytest.raises(RuntimeError, match="corrupted"):
+            lift.observe()
+    finally:
+        lift._raw_render = real
+
+
+def test_repr_and_types(lift):
+    assert isinstance(lift, RavenSimEnv)
+    assert "Lift" in repr(lift)
+    assert lift.camera_models == {"agentview": "pinhole", "robot0_eye_in_hand": "pinhole"}

@@ -1,0 +1,128 @@
+"""Closed-loop evaluation: statistics, the world-frame wrapper, viewpoint perturbation, an eval smoke test."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import numpy as np
+import pytest
+
+from raven.eval.stats import SuccessRate, wilson_interval
+from raven.eval.video import draw_trajectory, project_world_points
+from raven.sim.viewpoint import ViewpointRange, optical_axis_pivot, orbit_pose
+from raven.sim.world_frame import random_world_transform, transform_action, transform_observation
+
+
+# ------------------------------------------------------------------ statistics
+@pytest.mark.parametrize(
+    "successes,trials,expected",
+    [(5, 10, (0.2366, 0.7634)), (0, 10, (0.0, 0.2775)), (10, 10, (0.7225, 1.0)), (45, 50, (0.7864, 0.9565))],
+)
+def test_wilson_interval_matches_published_values(successes, trials, expected):
+    low, high = wilson_interval(successes, trials)
+    assert low == pytest.approx(expected[0], abs=5e-4)
+    assert high == pytest.approx(expected[1], abs=5e-4)
+
+
+def test_wilson_interval_contains_rate_and_shrinks():
+    wide = wilson_interval(7, 10)
+    narrow = wilson_interval(70, 100)
+    assert wide[0] < 0.7 < wide[1] and narrow[0] < 0.7 < narrow[1]
+    assert narrow[1] - narrow[0] < wide[1] - wide[0]
+
+
+@pytest.mark.parametrize("args", [(1, 0), (-1, 5), (6, 5)])
+def test_wilson_interval_rejects_bad_counts(args):
+    with pytest.raises(ValueError, match="trials|successes"):
+        wilson_interval(*args)
+
+
+def test_success_rate_from_outcomes():
+    rate = SuccessRate.from_outcomes([True, False, True, True])
+    assert rate.successes == 3 and rate.trials == 4 and rate.rate == 0.75
+    assert json.loads(json.dumps(rate.to_dict()))["rate"] == 0.75
+    assert "75%" in str(rate)
+
+
+# ------------------------------------------------------------------ projection for the video overlay
+def test_project_world_points_inverts_backprojection():
+    rng = np.random.default_rng(0)
+    K = np.array([[100.0, 0, 41.5], [0, 100.0, 41.5], [0, 0, 1]])
+    T = random_world_transform(rng, 2.0)
+    pixels = rng.uniform(0, 83, size=(20, 2))
+    depth = rng.uniform(0.5, 3.0, size=20)
+    rays = np.linalg.solve(K, np.c_[pixels, np.ones(20)].T).T * depth[:, None]
+    world = rays @ T[:3, :3].T + T[:3, 3]
+    projected, visible = project_world_points(world, K, T)
+    assert visible.all()
+    np.testing.assert_allclose(projected, pixels, atol=1e-9)
+    behind = T[:3, 3] - T[:3, 2]  # one metre behind the camera
+    assert not project_world_points(behind[None], K, T)[1][0]
+
+
+def test_draw_trajectory_marks_pixels():
+    image = np.zeros((8, 8, 3), np.uint8)
+    out = draw_trajectory(image, np.array([[1.0, 1.0], [6.0, 6.0]]), np.array([True, True]), scale=4)
+    assert out.shape == (32, 32, 3) and out.any()
+
+
+# ------------------------------------------------------------------ world-frame change (pure functions)
+def _fake_obs(rng):
+    quat = rng.normal(size=4)
+    quat /= np.linalg.norm(quat)
+    return {
+        "cameras": {"cam": {"rgb": np.zeros((4, 4, 3), np.uint8), "intrinsics": np.eye(3),
+                            "extrinsics": random_world_transform(rng), "model": "pinhole", "distortion": None}},
+        "robots": {"robot0": {"eef_pos": rng.normal(size=3), "eef_quat_wxyz": quat, "gripper": np.array([0.01, -0.01])}},
+    }
+
+
+def test_transform_observation_moves_poses_only():
+    rng = np.random.default_rng(1)
+    obs = _fake_obs(rng)
+    g = random_world_transform(rng, 5.0)
+    moved = transform_observation(obs, g)
+    np.testing.assert_allclose(moved["cameras"]["cam"]["extrinsics"], g @ obs["cameras"]["cam"]["extrinsics"])
+    np.testing.assert_allclose(moved["robots"]["robot0"]["eef_pos"], g[:3, :3] @ obs["robots"]["robot0"]["eef_pos"] + g[:3, 3])
+    np.testing.assert_array_equal(moved["robots"]["robot0"]["gripper"], obs["robots"]["robot0"]["gripper"])
+    back = transform_observation(moved, np.linalg.inv(g))
+    np.testing.assert_allclose(back["cameras"]["cam"]["extrinsics"], obs["cameras"]["cam"]["extrinsics"], atol=1e-12)
+    q0, q1 = obs["robots"]["robot0"]["eef_quat_wxyz"], back["robots"]["robot0"]["eef_quat_wxyz"]
+    assert min(np.abs(q0 - q1).max(), np.abs(q0 + q1).max()) < 1e-12
+
+
+def test_transform_action_round_trip_and_validation():
+    rng = np.random.default_rng(2)
+    g = random_world_transform(rng)
+    action = {"robot0": {"target_pos": np.array([0.1, 0.2, 0.9]), "target_quat_wxyz": np.array([1.0, 0, 0, 0]), "gripper": np.array([1.0])}}
+    back = transform_action(transform_action(action, g), np.linalg.inv(g))
+    np.testing.assert_allclose(back["robot0"]["target_pos"], action["robot0"]["target_pos"], atol=1e-12)
+    bad = np.eye(4)
+    bad[:3, :3] *= 2.0
+    with pytest.raises(ValueError, match="g must"):
+        transform_action(action, bad)
+
+
+# ------------------------------------------------------------------ viewpoint orbit (pure functions)
+def test_orbit_pose_keeps_the_pivot_on_the_optical_axis():
+    rng = np.random.default_rng(3)
+    eye = np.array([1.0, 0.0, 1.4])
+    pivot = np.array([0.0, 0.0, 0.8])
+    z = (pivot - eye) / np.linalg.norm(pivot - eye)
+    x = np.cross(z, [0, 0, 1.0])
+    x /= np.linalg.norm(x)
+    T = np.eye(4)
+    T[:3, :3] = np.c_[x, np.cross(z, x), z]
+    T[:3, 3] = eye
+    np.testing.assert_allclose(optical_axis_pivot(T, 0.8), pivot, atol=1e-12)
+    np.testing.assert_allclose(orbit_pose(T, pivot, 0.0, 0.0), T, atol=1e-12)
+    for _ in range(10):
+        yaw, pitch = ViewpointRange().sample(rng)
+        assert abs(yaw) <= math.radians(40) and abs(pitch) <= math.radians(20)
+        new = orbit_pose(T, pivot, yaw, pitch)
+        R = new[:3, :3]
+        np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+        assert np.linalg.det(R) == pytest.approx(1.0)
+        assert np.linalg.norm(new[:3, 3] - pivot) == pytest.approx(np.linalg.norm(eye - pivot))
+        np.testing.assert_allclose(optical_axis_pivot(new, 0.8), pivot, atol=1e-9)

@@ -1,0 +1,110 @@
+"""Evaluation pieces that need robosuite: the world-frame wrapper on the simulator, the viewpoint
+perturbation of a real camera, and an eval smoke test of a tiny policy (a few short episodes)."""
+
+from __future__ import annotations
+
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from raven.sim.cameras import camera_extrinsics  # noqa: E402
+from raven.sim.env import make  # noqa: E402
+from raven.sim.viewpoint import CameraPerturber, ViewpointRange, orbit_pose  # noqa: E402
+from raven.sim.world_frame import WorldFrameWrapper, random_world_transform, transform_action  # noqa: E402
+
+pytestmark = pytest.mark.sim
+ROOT = Path(__file__).resolve().parents[2]
+
+
+def _drive(env, obs, steps, offset):
+    """A fixed open-loop motion: move the end effector by ``offset`` (in the frame of ``obs``) and back."""
+    pos = obs["robots"]["robot0"]["eef_pos"].copy()
+    quat = obs["robots"]["robot0"]["eef_quat_wxyz"].copy()
+    states = []
+    for k in range(steps):
+        target = pos + offset * np.sin(np.pi * k / steps)
+        obs, *_ = env.step({"robot0": {"target_pos": target, "target_quat_wxyz": quat, "gripper": np.array([1.0 if k > steps // 2 else -1.0])}})
+        states.append(obs)
+    return states
+
+
+def test_world_frame_wrapper_is_the_identity_on_the_simulator():
+    g = random_world_transform(np.random.default_rng(0), max_translation=2.0)
+    plain = make("Lift", render=False, seed=0)
+    wrapped = WorldFrameWrapper(make("Lift", render=False, seed=0), g=g)
+    try:
+        obs_plain = plain.reset(seed=3)
+        obs_wrapped = wrapped.reset(seed=3)
+        offset = np.array([0.05, -0.03, 0.04])
+        states_plain = _drive(plain, obs_plain, 12, offset)
+        # the same motion, expressed in the new world frame
+        states_wrapped = _drive(wrapped, obs_wrapped, 12, g[:3, :3] @ offset)
+        np.testing.assert_allclose(wrapped.env.get_sim_state(), plain.get_sim_state(), atol=1e-6)
+        last_plain, last_wrapped = states_plain[-1], states_wrapped[-1]
+        expected = g[:3, :3] @ last_plain["robots"]["robot0"]["eef_pos"] + g[:3, 3]
+        np.testing.assert_allclose(last_wrapped["robots"]["robot0"]["eef_pos"], expected, atol=1e-6)
+        for name, cam in last_wrapped["cameras"].items():
+            np.testing.assert_allclose(cam["extrinsics"], g @ last_plain["cameras"][name]["extrinsics"], atol=1e-6)
+    finally:
+        plain.close()
+        wrapped.close()
+
+
+def test_viewpoint_perturbation_moves_the_reported_extrinsics():
+    env = make("Lift", render=True, seed=0, height=32, width=32)
+    try:
+        env.reset(seed=0)
+        perturber = CameraPerturber(env.sim, "agentview", ViewpointRange(), plane_height=float(env.env.table_offset[2]))
+        yaw, pitch = perturber.perturb(env.sim, np.random.default_rng(5))
+        obs = env.reset(seed=1)  # a soft reset keeps the moved camera
+        expected = orbit_pose(perturber.original, perturber.pivot, yaw, pitch)
+        np.testing.assert_allclose(obs["cameras"]["agentview"]["extrinsics"], expected, atol=1e-9)
+        np.testing.assert_allclose(camera_extrinsics(env.sim, "agentview"), expected, atol=1e-9)
+        perturber.restore(env.sim)
+        np.testing.assert_allclose(camera_extrinsics(env.sim, "agentview"), perturber.original, atol=1e-9)
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_eval_smoke_tiny_policy(tmp_path):
+    """eval.py end to end on an untrained tiny RAVEN checkpoint: seeded episodes, JSON, a video."""
+    import torch
+
+    from raven.checkpoint import save_model
+    from raven.config import preset
+    from raven.model import RavenModel
+
+    cfg = preset("cpu-small")
+    cfg.model.cameras = ("agentview", "robot0_eye_in_hand")
+    cfg.model.camera_models = ("pinhole", "pinhole")
+    cfg.model.robots = ("robot0",)
+    cfg.model.gripper_dims = (2,)
+    cfg.model.crop_size = 28
+    cfg.model.feature_type = "4s+4v+4p"
+    cfg.model.num_heads = 2
+    cfg.model.backbone_widths = (8, 8, 8, 8)
+    torch.manual_seed(0)
+    model = RavenModel(cfg)
+    ckpt = tmp_path / "ckpt"
+    save_model(ckpt, model.state_dict(), cfg)
+
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import eval as eval_script  # examples/raven/eval.py
+
+    out = tmp_path / "eval"
+    payload = eval_script.main(["--checkpoint", str(ckpt), "--task", "Lift", "--episodes", "2", "--max-steps", "6",
+                                "--workers", "1", "--height", "32", "--width", "32", "--videos", "1",
+                                "--out", str(out), "--no-progress", "--world-frame"])
+    saved = json.loads((out / "result.json").read_text())
+    assert saved["success_rate"]["trials"] == 2
+    assert [e["seed"] for e in saved["episodes"]] == [100_000, 100_001]
+    assert all(e["steps"] == 6 for e in saved["episodes"])  # an untrained policy does not lift the cube
+    assert payload["success_rate"] == saved["success_rate"]
+    videos = list((out / "videos").glob("*.mp4"))
+    assert len(videos) == 1 and videos[0].stat().st_size > 0

@@ -1,0 +1,335 @@
+"""SequenceDataset: the training-sample contract, padding, crops with intrinsics, splits, DataLoader workers."""
+
+from __future__ import annotations
+
+import pickle
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy.spatial.transform import Rotation
+
+from raven.data import (
+    ActionStream,
+    CameraStream,
+    DatasetWriter,
+    Episode,
+    EpisodeDataset,
+    RobotStream,
+    SequenceDataset,
+    center_crop_observation,
+    split_episodes,
+)
+from raven.data.transforms import (
+    center_crop_offsets,
+    crop_image,
+    crop_intrinsics,
+    random_crop_offsets,
+    resize_image,
+    resize_intrinsics,
+    resize_observation,
+)
+
+H, W = 32, 36
+
+
+def coded_episode(T: int, seed: int, H: int = H, W: int = W, cameras=("front", "wrist")) -> Episode:
+    """Pixels encode (step, row, column); low-dim values encode the step, so indexing can be read back."""
+    rng = np.random.default_rng(seed)
+    t, i, j = np.meshgrid(np.arange(T), np.arange(H), np.arange(W), indexing="ij")
+    rgb = np.stack([t, i, j], axis=-1).astype(np.uint8)
+    K = np.array([[40.0, 0.0, (W - 1) / 2], [0.0, 41.0, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    cams = {}
+    for c in cameras:
+        E = np.tile(np.eye(4), (T, 1, 1))
+        E[:, :3, :3] = Rotation.random(T, random_state=seed).as_matrix()
+        E[:, :3, 3] = np.arange(T)[:, None] * [1.0, 0.0, 0.0]
+        cams[c] = CameraStream(rgb=rgb.copy(), intrinsics=np.tile(K, (T, 1, 1)), extrinsics=E)
+    q = Rotation.random(T, random_state=seed + 1).as_quat()[:, [3, 0, 1, 2]]
+    steps = np.arange(T, dtype=np.float64)
+    robots = {"robot0": RobotStream(eef_pos=np.stack([steps, steps * 0 + seed, -steps], -1), eef_quat_wxyz=q,
+                                    gripper=np.stack([steps, -steps], -1))}
+    actions = {"robot0": ActionStream(target_pos=np.stack([steps + 0.5, steps * 0 + seed, steps], -1),
+                                      target_quat_wxyz=q, gripper=np.where(steps % 2 == 0, -1.0, 1.0)[:, None])}
+    return Episode(cams, robots, actions, {"seed": seed, "success": True})
+
+
+@pytest.fixture(scope="module")
+def dataset_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("seqds") / "ds"
+    w = DatasetWriter(root, {"task": "Lift", "control_freq": 20})
+    for k, T in enumerate([20, 7, 25, 3]):
+        w.add_episode(coded_episode(T, seed=k))
+    return root
+
+
+def test_sample_contract(dataset_root):
+    sd = SequenceDataset(dataset_root, obs_steps=2, action_steps=16, crop=(28, 30), train=True)
+    assert len(sd) == 20 + 7 + 25 + 3
+    assert sd.camera_models == {"front": "pinhole", "wrist": "pinhole"}
+    assert sd.image_sizes == {"front": (28, 30), "wrist": (28, 30)} and sd.gripper_dims == {"robot0": 2}
+    s = sd[5]
+    assert set(s) == {"obs", "action", "action_is_pad"}
+    assert set(s["obs"]) == {"cameras", "robots"}
+    expect_cam = {"rgb": ((2, 3, 28, 30), torch.uint8), "intrinsics": ((2, 3, 3), torch.float32),
+                  "extrinsics": ((2, 4, 4), torch.float32), "distortion": ((2, 4), torch.float32)}
+    for c in ("front", "wrist"):
+        assert {k: (tuple(v.shape), v.dtype) for k, v in s["obs"]["cameras"][c].items()} == expect_cam
+    assert {k: (tuple(v.shape), v.dtype) for k, v in s["obs"]["robots"]["robot0"].items()} == {
+        "eef_pos": ((2, 3), torch.float32), "eef_quat_wxyz": ((2, 4), torch.float32), "gripper": ((2, 2), torch.float32)}
+    assert {k: (tuple(v.shape), v.dtype) for k, v in s["action"]["robot0"].items()} == {
+        "target_pos": ((16, 3), torch.float32), "target_quat_wxyz": ((16, 4), torch.float32), "gripper": ((16, 1), torch.float32)}
+    assert s["action_is_pad"].dtype == torch.bool and s["action_is_pad"].shape == (16,)
+    assert torch.all(s["obs"]["cameras"]["front"]["distortion"] == 0)
+
+
+@pytest.mark.parametrize("obs_steps, action_steps", [(2, 16), (1, 4), (3, 8)])
+def test_indexing_and_padding(dataset_root, obs_steps, action_steps):
+    sd = SequenceDataset(dataset_root, obs_steps=obs_steps, action_steps=action_steps, crop=None)
+    ds = EpisodeDataset(dataset_root)
+    lengths = ds.episode_lengths
+    seen = []
+    for idx in range(len(sd)):
+        e, t = sd.locate(idx)
+        seen.append((e, t))
+        T = int(lengths[e])
+        s = sd[idx]
+        obs_t = np.clip(np.arange(t - obs_steps + 1, t + 1), 0, T - 1)
+        act_t = np.minimum(np.arange(t, t + action_steps), T - 1)
+        np.testing.assert_array_equal(s["obs"]["robots"]["robot0"]["eef_pos"][:, 0].numpy(), obs_t)
+        np.testing.assert_array_equal(s["obs"]["robots"]["robot0"]["eef_pos"][:, 1].numpy(), e)
+        np.testing.assert_array_equal(s["action"]["robot0"]["target_pos"][:, 0].numpy(), act_t + 0.5)
+        np.testing.assert_array_equal(s["action_is_pad"].numpy(), np.arange(t, t + action_steps) > T - 1)
+        # frames of the right steps (red channel = step), camera poses of the right steps (x = step)
+        np.testing.assert_array_equal(s["obs"]["cameras"]["wrist"]["rgb"][:, 0, 0, 0].numpy(), obs_t)
+        np.testing.assert_array_equal(s["obs"]["cameras"]["front"]["extrinsics"][:, 0, 3].numpy(), obs_t)
+    assert seen == [(e, t) for e in range(len(lengths)) for t in range(lengths[e])]
+
+
+def test_centre_crop_at_eval_and_intrinsics(dataset_root):
+    sd = SequenceDataset(dataset_root, crop=(24, 30), train=False)
+    top, left = center_crop_offsets((H, W), (24, 30))
+    assert (top, left) == (4, 3)
+    for idx in (0, 17, 40):
+        s = sd[idx]
+        for c in ("front", "wrist"):
+            rgb = s["obs"]["cameras"][c]["rgb"].numpy()
+            assert np.all(rgb[:, 1, 0, 0] == top) and np.all(rgb[:, 2, 0, 0] == left)
+            K = s["obs"]["cameras"][c]["intrinsics"][0].numpy()
+            np.testing.assert_allclose(K[:2, 2], [(W - 1) / 2 - left, (H - 1) / 2 - top])
+            np.testing.assert_allclose([K[0, 0], K[1, 1]], [40.0, 41.0])
+    # same as the policy-side preprocessing of one observation step
+    ds = EpisodeDataset(dataset_root)
+    ep = ds.load_episode(0)
+    e, t = sd.locate(5)
+    obs = center_crop_observation(ep.observation(t), (24, 30))
+    np.testing.assert_array_equal(obs["cameras"]["front"]["rgb"].transpose(2, 0, 1), sd[5]["obs"]["cameras"]["front"]["rgb"][-1].numpy())
+    np.testing.assert_allclose(obs["cameras"]["front"]["intrinsics"], sd[5]["obs"]["cameras"]["front"]["intrinsics"][-1].numpy())
+    assert ep.observation(t)["cameras"]["front"]["rgb"].shape == (H, W, 3)  # input untouched
+
+
+def test_random_crop_shared_over_history_and_consistent_with_intrinsics(dataset_root):
+    torch.manual_seed(0)
+    sd = SequenceDataset(dataset_root, obs_steps=3, crop=(20, 20), train=True)
+    offsets = set()
+    for _ in range(30):
+        s = sd[10]
+        for c in ("front", "wrist"):
+            rgb = s["obs"]["cameras"][c]["rgb"].numpy()
+            top, left = int(rgb[0, 1, 0, 0]), int(rgb[0, 2, 0, 0])
+            assert np.all(rgb[:, 1, 0, 0] == top) and np.all(rgb[:, 2, 0, 0] == left)  # same window for all steps
+            # the window is contiguous: pixel (r, c) of the crop is pixel (top + r, left + c) of the frame
+            np.testing.assert_array_equal(rgb[:, 1, :, 0], top + np.arange(20)[None, :].repeat(3, 0))
+            np.testing.assert_array_equal(rgb[:, 2, 0, :], left + np.arange(20)[None, :].repeat(3, 0))
+            K = s["obs"]["cameras"][c]["intrinsics"].numpy()
+            np.testing.assert_allclose(K[:, 0, 2], (W - 1) / 2 - left)
+            np.testing.assert_allclose(K[:, 1, 2], (H - 1) / 2 - top)
+            offsets.add((c, top, left))
+    assert len(offsets) > 10  # crops vary (and differ between cameras)
+    torch.manual_seed(1)
+    a = [sd[3]["obs"]["cameras"]["front"]["rgb"] for _ in range(3)]
+    torch.manual_seed(1)
+    b = [sd[3]["obs"]["cameras"]["front"]["rgb"] for _ in range(3)]
+    assert all(torch.equal(x, y) for x, y in zip(a, b))  # reproducible under torch's seed
+
+
+def test_projection_lands_on_the_marked_pixel_after_crop_and_resize(tmp_path):
+    """A world point marked in the image projects, with the sampler's K and extrinsics, onto the same mark."""
+    rng = np.random.default_rng(0)
+    T, Hs, Ws = 4, 48, 64
+    K = np.array([[50.0, 0.0, 31.5], [0.0, 52.0, 23.5], [0.0, 0.0, 1.0]])
+    E = np.tile(np.eye(4), (T, 1, 1))
+    E[:, :3, :3] = Rotation.random(T, random_state=1).as_matrix()
+    E[:, :3, 3] = rng.normal(size=(T, 3))
+    rgb = np.zeros((T, Hs, Ws, 3), np.uint8)
+    points = []
+    for t in range(T):
+        u, v = rng.integers(12, Ws - 12), rng.integers(12, Hs - 12)
+        x_cam = np.linalg.solve(K, [u, v, 1.0]) * 2.0
+        points.append(E[t, :3, :3] @ x_cam + E[t, :3, 3])
+        rgb[t, v - 1 : v + 2, u - 1 : u + 2] = 255
+    ep = coded_episode(T, 0, cameras=("front",))
+    ep = Episode({"front": CameraStream(rgb=rgb, intrinsics=K, extrinsics=E)}, ep.robots, ep.actions)
+    DatasetWriter(tmp_path / "ds").add_episode(ep)
+    checked = 0
+    for resize, crop in [(None, (40, 40)), ((24, 32), (20, 26)), ((96, 128), (80, 100))]:
+        sd = SequenceDataset(tmp_path / "ds", obs_steps=1, crop=crop, resize=resize, train=True)
+        for t in range(T):
+            for _ in range(3):
+                s = sd[t]["obs"]["cameras"]["front"]
+                img = s["rgb"][0, 0].numpy().astype(float)
+                Kc, Ec = s["intrinsics"][0].numpy().astype(float), s["extrinsics"][0].numpy().astype(float)
+                x = Ec[:3, :3].T @ (points[t] - Ec[:3, 3])
+                uv = (Kc @ x)[:2] / x[2]
+                if img.sum() < 255 * 4:  # mark (partly) cropped away
+                    continue
+                vv, uu = np.mgrid[: img.shape[0], : img.shape[1]]
+                centroid = np.array([(img * uu).sum(), (img * vv).sum()]) / img.sum()
+                np.testing.assert_allclose(uv, centroid, atol=0.35)
+                checked += 1
+    assert checked >= 20
+
+
+def test_dataloader_workers(dataset_root):
+    sd = SequenceDataset(dataset_root, crop=(28, 28), train=True)
+    sd[0]  # handles opened in the parent must not leak into the workers
+    loader = torch.utils.data.DataLoader(sd, batch_size=8, shuffle=True, num_workers=2,
+                                         generator=torch.Generator().manual_seed(0))
+    n = 0
+    for batch in loader:
+        assert batch["obs"]["cameras"]["front"]["rgb"].shape[1:] == (2, 3, 28, 28)
+        assert batch["action"]["robot0"]["target_pos"].shape[1:] == (16, 3)
+        n += batch["action_is_pad"].shape[0]
+    assert n == len(sd)
+    clone = pickle.loads(pickle.dumps(sd))
+    assert torch.equal(clone[3]["action"]["robot0"]["target_pos"], sd[3]["action"]["robot0"]["target_pos"])
+
+
+def test_subsets_split_and_low_dim(dataset_root):
+    train_idx, val_idx = split_episodes(4, 0.25, seed=0)
+    assert sorted(train_idx + val_idx) == [0, 1, 2, 3] and len(val_idx) == 1
+    sd = SequenceDataset(dataset_root, episodes=train_idx, crop=None)
+    lengths = EpisodeDataset(dataset_root).episode_lengths
+    assert len(sd) == int(sum(lengths[i] for i in train_idx))
+    assert {sd.locate(i)[0] for i in range(len(sd))} == set(train_idx)
+    low = sd.low_dim_arrays()
+    np.testing.assert_array_equal(low["robots"]["robot0"]["eef_pos"][:, 1], np.repeat(train_idx, lengths[train_idx]))
+    per_ep = list(sd.iter_low_dim())
+    assert [e for e, _ in per_ep] == train_idx
+    assert all(d["actions"]["robot0"]["target_pos"].shape == (lengths[e], 3) for e, d in per_ep)
+    tr, va = sd.split(0.34, seed=1)
+    assert tr.train and not va.train
+    assert set(tr.episodes) | set(va.episodes) == set(train_idx) and not set(tr.episodes) & set(va.episodes)
+    sub = SequenceDataset(dataset_root, cameras=["wrist"], crop=None)
+    assert list(sub[0]["obs"]["cameras"]) == ["wrist"]
+
+
+def test_split_episodes_properties():
+    for n in (1, 2, 5, 100):
+        for frac in (0.0, 0.1, 0.5, 0.9):
+            tr, va = split_episodes(n, frac, seed=3)
+            assert sorted(tr + va) == list(range(n)) and len(tr) >= 1
+            if frac > 0 and n >= 2:
+                assert len(va) >= 1
+            assert (tr, va) == split_episodes(n, frac, seed=3)
+    assert split_episodes(100, 0.1, seed=0) != split_episodes(100, 0.1, seed=1)
+    with pytest.raises(ValueError, match="val_fraction"):
+        split_episodes(10, 1.0)
+    with pytest.raises(ValueError, match="n: expected a positive"):
+        split_episodes(0, 0.1)
+
+
+def test_argument_errors(dataset_root, tmp_path):
+    with pytest.raises(ValueError, match=r"crop: \(40, 40\) is larger than camera 'front'"):
+        SequenceDataset(dataset_root, crop=(40, 40))
+    with pytest.raises(ValueError, match="obs_steps: expected a positive int"):
+        SequenceDataset(dataset_root, obs_steps=0)
+    with pytest.raises(ValueError, match="episodes: index 9 out of range"):
+        SequenceDataset(dataset_root, episodes=[9])
+    with pytest.raises(ValueError, match=r"cameras: \['top'\] not in"):
+        SequenceDataset(dataset_root, cameras=["top"])
+    with pytest.raises(TypeError, match="source: expected"):
+        SequenceDataset(3)
+    DatasetWriter(tmp_path / "empty")
+    with pytest.raises(ValueError, match="has no episodes"):
+        SequenceDataset(tmp_path / "empty")
+
+
+# ------------------------------------------------------------------------------------------
+# transforms: properties
+# ------------------------------------------------------------------------------------------
+
+
+@st.composite
+def camera_and_window(draw):
+    Hh, Ww = draw(st.integers(4, 120)), draw(st.integers(4, 120))
+    h, w = draw(st.integers(1, Hh)), draw(st.integers(1, Ww))
+    top, left = draw(st.integers(0, Hh - h)), draw(st.integers(0, Ww - w))
+    f = st.floats(5.0, 500.0)
+    K = np.array([[draw(f), draw(st.floats(-2, 2)), draw(st.floats(-10, Ww + 10))],
+                  [0.0, draw(f), draw(st.floats(-10, Hh + 10))], [0.0, 0.0, 1.0]])
+    x = np.array([draw(st.floats(-3, 3)), draw(st.floats(-3, 3)), draw(st.floats(0.1, 10))])
+    return (Hh, Ww), (h, w), (top, left), K, x
+
+
+@given(camera_and_window())
+def test_crop_intrinsics_property(args):
+    """A point projecting to (u, v) in the frame projects to (u - left, v - top) in the crop; pixels agree."""
+    (Hh, Ww), (h, w), (top, left), K, x = args
+    uv = (K @ x)[:2] / x[2]
+    Kc = crop_intrinsics(K, top, left)
+    uvc = (Kc @ x)[:2] / x[2]
+    np.testing.assert_allclose(uvc, uv - [left, top], rtol=0, atol=1e-9 * (1 + np.abs(uv).max()))
+    img = np.arange(Hh * Ww * 3).reshape(Hh, Ww, 3)
+    crop = crop_image(img, top, left, (h, w))
+    i, j = h // 2, w // 2
+    np.testing.assert_array_equal(crop[i, j], img[top + i, left + j])
+
+
+@given(camera_and_window(), st.integers(2, 200), st.integers(2, 200))
+def test_resize_intrinsics_property(args, h2, w2):
+    """Resizing maps u + 1/2 -> (u + 1/2) * W'/W (pixel areas), and agrees with geotok's camera model."""
+    (Hh, Ww), _, _, K, x = args
+    uv = (K @ x)[:2] / x[2]
+    Kr = resize_intrinsics(K, (Hh, Ww), (h2, w2))
+    uvr = (Kr @ x)[:2] / x[2]
+    np.testing.assert_allclose(uvr, (uv + 0.5) * [w2 / Ww, h2 / Hh] - 0.5, atol=1e-9 * (1 + np.abs(uvr).max()))
+    back = resize_intrinsics(Kr, (h2, w2), (Hh, Ww))
+    np.testing.assert_allclose(back, K, atol=1e-9 * np.abs(K).max())
+
+
+@settings(max_examples=50)
+@given(camera_and_window())
+def test_crop_and_resize_agree_with_geotok_cameras(args):
+    cameras = pytest.importorskip("geotok.cameras.pinhole")
+    (Hh, Ww), (h, w), (top, left), K, _ = args
+    cam = cameras.PinholeCamera(torch.tensor(K), width=Ww, height=Hh, validate=False)
+    np.testing.assert_allclose(cam.crop(top, left, h, w).intrinsics.numpy(), crop_intrinsics(K, top, left), atol=1e-9)
+    np.testing.assert_allclose(cam.resize(h, w).intrinsics.numpy(), resize_intrinsics(K, (Hh, Ww), (h, w)), atol=1e-9)
+
+
+def test_resize_image_and_observation():
+    img = np.zeros((40, 60, 3), np.uint8)
+    img[20:22, 30:32] = 255  # a 2x2 block centred at (u, v) = (30.5, 20.5)
+    K = np.array([[50.0, 0, 29.5], [0, 50.0, 19.5], [0, 0, 1]])
+    obs = {"cameras": {"c": {"rgb": img, "intrinsics": K, "extrinsics": np.eye(4), "model": "pinhole", "distortion": None}},
+           "robots": {}}
+    out = resize_observation(obs, (20, 30))
+    small = out["cameras"]["c"]["rgb"][..., 0].astype(float)
+    assert small.shape == (20, 30)
+    vv, uu = np.mgrid[:20, :30]
+    centroid = np.array([(small * uu).sum(), (small * vv).sum()]) / small.sum()
+    Kr = out["cameras"]["c"]["intrinsics"]
+    x = np.linalg.solve(K, [30.5, 20.5, 1.0])
+    np.testing.assert_allclose((Kr @ x)[:2], centroid, atol=1e-6)
+    assert resize_image(np.zeros((2, 5, 8, 8, 3), np.uint8), (4, 4)).shape == (2, 5, 4, 4, 3)
+    with pytest.raises(ValueError, match="out_size: crop"):
+        center_crop_offsets((10, 10), (11, 5))
+    with pytest.raises(ValueError, match="top/left: window"):
+        crop_image(img, 30, 0, (20, 20))
+    with pytest.raises(TypeError, match="size: expected"):
+        center_crop_observation(obs, "big")
+    t, l = random_crop_offsets((10, 12), (4, 4), np.random.default_rng(0))
+    assert 0 <= t <= 6 and 0 <= l <= 8
