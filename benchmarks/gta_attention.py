@@ -51,13 +51,11 @@ class PlainAttention(nn.Module):
         return self.out_proj(o.transpose(1, 2).reshape(b, n, h * d))
 
 
-def _time(fn, repeats: int) -> list[float]:
-    out = []
-    for _ in range(repeats):
-        start = time.perf_counter()
-        fn()
-        out.append(time.perf_counter() - start)
-    return out
+def _time(fn) -> tuple[float, float]:
+    """Wall-clock and process CPU time of one call (CPU time is steadier on a shared machine)."""
+    wall, cpu = time.perf_counter(), time.process_time()
+    fn()
+    return time.perf_counter() - wall, time.process_time() - cpu
 
 
 def main() -> None:
@@ -85,7 +83,7 @@ def main() -> None:
         f"type {ft} (dim {ft.dim}), {args.heads} heads of {gta.head_type} (width {gta.head_type.dim}), "
         f"point_similarity={args.point_similarity}, forward+backward, median of {args.repeats}"
     )
-    print(f"{'N':>6} {'plain ms':>10} {'GTA ms':>10} {'ratio':>7}")
+    print(f"{'N':>6} {'plain ms':>10} {'GTA ms':>10} {'ratio':>7} {'plain cpu ms':>13} {'GTA cpu ms':>11} {'cpu ratio':>10}")
     for n in args.sizes:
         x = torch.randn(args.batch, n, ft.dim, dtype=dtype)
         poses = SE3.random((args.batch, n), translation_scale=2.0, dtype=dtype)
@@ -102,13 +100,17 @@ def main() -> None:
         for _ in range(args.warmup):
             run_plain()
             run_gta()
-        t_plain: list[float] = []
-        t_gta: list[float] = []
+        t_plain: list[tuple[float, float]] = []
+        t_gta: list[tuple[float, float]] = []
         for _ in range(args.repeats):  # interleaved, so load from other processes hits both alike
-            t_plain += _time(run_plain, 1)
-            t_gta += _time(run_gta, 1)
-        mp, mg = statistics.median(t_plain), statistics.median(t_gta)
-        print(f"{n:>6} {mp * 1e3:>10.1f} {mg * 1e3:>10.1f} {mg / mp:>7.2f}", flush=True)
+            t_plain.append(_time(run_plain))
+            t_gta.append(_time(run_gta))
+        mp, mg = (statistics.median(t[0] for t in ts) for ts in (t_plain, t_gta))
+        cp, cg = (statistics.median(t[1] for t in ts) for ts in (t_plain, t_gta))
+        print(
+            f"{n:>6} {mp * 1e3:>10.1f} {mg * 1e3:>10.1f} {mg / mp:>7.2f} {cp * 1e3:>13.1f} {cg * 1e3:>11.1f} {cg / cp:>10.2f}",
+            flush=True,
+        )
 
 
 if __name__ == "__main__":

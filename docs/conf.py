@@ -22,7 +22,6 @@ extensions = [
     "sphinx.ext.napoleon",
     "sphinx.ext.mathjax",
     "sphinx.ext.viewcode",
-    "sphinx.ext.intersphinx",
     "sphinx.ext.doctest",
 ]
 autosummary_generate = False
@@ -31,14 +30,8 @@ autodoc_typehints = "description"
 autodoc_member_order = "bysource"
 napoleon_google_docstring = True
 napoleon_numpy_docstring = True
-intersphinx_mapping: dict = {
-    "python": ("https://docs.python.org/3", None),
-}
-# the build machine has no network: intersphinx inventories are not fetched
-intersphinx_disabled_reftypes = ["*"]
-intersphinx_timeout = 1
+# no intersphinx: the build machines have no network
 nitpicky = False
-suppress_warnings = ["intersphinx.external"]
 
 html_theme = "furo"
 html_title = "geotok"

@@ -26,6 +26,7 @@ irrep, ``<p>`` its parity letter (``e`` for even ``l``, ``o`` for odd ``l``; opt
 from __future__ import annotations
 
 import functools
+import operator
 import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping
@@ -39,8 +40,9 @@ __all__ = ["FeatureType", "FeatureParts"]
 
 
 def _check_count(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not isinstance(value, int):
+    if isinstance(value, bool) or not hasattr(type(value), "__index__"):
         raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+    value = operator.index(value)  # numpy / torch integers become plain ints
     if value < 0:
         raise ValueError(f"{name} must be >= 0, got {value}")
     return value
@@ -104,9 +106,9 @@ class FeatureType:
     irreps: tuple[tuple[int, int], ...] = field(default=())
 
     def __post_init__(self) -> None:
-        _check_count(self.scalars, "scalars")
-        _check_count(self.vectors, "vectors")
-        _check_count(self.points, "points")
+        object.__setattr__(self, "scalars", _check_count(self.scalars, "scalars"))
+        object.__setattr__(self, "vectors", _check_count(self.vectors, "vectors"))
+        object.__setattr__(self, "points", _check_count(self.points, "points"))
         object.__setattr__(self, "irreps", _normalize_irreps(self.irreps))
 
     # -- string form ---------------------------------------------------------------------------
@@ -397,6 +399,56 @@ class FeatureType:
             self.points // num_heads,
             tuple((l, m // num_heads) for l, m in self.irreps),
         )
+
+    def split_heads(self, x: Tensor, num_heads: int) -> Tensor:
+        """Rearrange ``x (..., dim)`` into per-head features ``(..., num_heads, dim // num_heads)``.
+
+        Head ``k`` takes the ``k``-th contiguous chunk of every part (scalars, vectors, points, each
+        irrep degree), so each head's slice is laid out by :meth:`per_head` and
+        ``per_head(h).apply(g.unsqueeze(-1), split_heads(x, h)) == split_heads(apply(g, x), h)``.
+        (A plain ``x.reshape(..., h, -1)`` would mix the parts.) Inverse: :meth:`merge_heads`.
+
+        Raises:
+            ValueError: a multiplicity is not divisible by ``num_heads`` (see :meth:`per_head`), or
+                ``x`` does not have ``dim`` channels.
+        """
+        head = self.per_head(num_heads)
+        self.check_features(x, "x")
+        batch = tuple(x.shape[:-1])
+        widths = [self.scalar_dim, self.vector_dim, self.point_dim] + [m * (2 * l + 1) for l, m in self.irreps]
+        pieces, start = [], 0
+        for w in widths:
+            if w:
+                pieces.append(x[..., start:start + w].reshape(*batch, num_heads, w // num_heads))
+            start += w
+        if not pieces:
+            return x.reshape(*batch, num_heads, 0)
+        out = pieces[0] if len(pieces) == 1 else torch.cat(pieces, dim=-1)
+        assert out.shape[-1] == head.dim
+        return out
+
+    def merge_heads(self, x: Tensor) -> Tensor:
+        """Inverse of :meth:`split_heads`: ``(..., num_heads, dim // num_heads)`` -> ``(..., dim)``.
+
+        Raises:
+            ValueError: ``x`` is not ``(..., h, per_head(h).dim)`` for its ``h = x.shape[-2]``.
+        """
+        if not isinstance(x, Tensor) or x.ndim < 2:
+            shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
+            raise ValueError(f"x must have shape (..., num_heads, head_dim), got {shape}")
+        num_heads = x.shape[-2]
+        head = self.per_head(num_heads)
+        head.check_features(x, "x")
+        batch = tuple(x.shape[:-2])
+        widths = [head.scalar_dim, head.vector_dim, head.point_dim] + [m * (2 * l + 1) for l, m in head.irreps]
+        pieces, start = [], 0
+        for w in widths:
+            if w:
+                pieces.append(x[..., start:start + w].reshape(*batch, num_heads * w))
+            start += w
+        if not pieces:
+            return x.reshape(*batch, 0)
+        return pieces[0] if len(pieces) == 1 else torch.cat(pieces, dim=-1)
 
     def scaled(self, k: int) -> "FeatureType":
         """Every multiplicity multiplied by ``k >= 0`` (e.g. ``head_type.scaled(num_heads)``)."""

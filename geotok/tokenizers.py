@@ -73,7 +73,8 @@ class RayTokenizer(nn.Module):
         self.feature_type = _feature_type(feature_type)
         self.stride = stride
         self.offset = offset
-        self.proj = nn.Conv2d(in_channels, self.feature_type.dim, kernel_size=1, bias=bias)
+        # a 1x1 convolution, stored as a linear map applied to channels-last cells (faster on CPU)
+        self.proj = nn.Linear(in_channels, self.feature_type.dim, bias=bias)
 
     def forward(
         self,
@@ -126,9 +127,8 @@ class RayTokenizer(nn.Module):
                 f"camera/extrinsics batch shape {tuple(frames.shape[:-1])} does not broadcast to the feature map's "
                 f"batch shape {tuple(batch)}"
             ) from None
-        flat = feature_map.reshape((-1,) + feature_map.shape[-3:])
-        feats = self.proj(flat).flatten(-2).transpose(-1, -2)  # (prod B, H' W', dim)
-        feats = feats.reshape(batch + feats.shape[-2:])
+        cells = feature_map.flatten(-2).transpose(-1, -2)  # (*B, H' W', C), row-major cells
+        feats = self.proj(cells)  # (*B, H' W', dim)
         mask = None if bool(valid.all()) else valid
         return GeometricTokens(feats, _cast_pose(frames, feats.dtype), self.feature_type, mask)
 

@@ -47,10 +47,25 @@ class GeometricTokens:
         mask: ``None`` (all tokens valid) or a bool tensor ``(..., N)``, ``True`` = valid, on the
             features' device.
 
+    Attributes:
+        features: canonical features ``(..., N, C)``.
+        poses: SE3 ``(..., N)``.
+        feature_type: the :class:`~geotok.features.FeatureType`.
+        mask: bool ``(..., N)`` or ``None``.
+
     Raises:
         TypeError: an argument has the wrong type (features not a floating tensor, poses not an SE3,
             mask not bool).
         ValueError: shapes, batch shapes, dtypes or devices disagree; the message names the argument.
+
+    Example:
+        >>> import torch
+        >>> from geotok import FeatureType, GeometricTokens
+        >>> from geotok.groups import SE3
+        >>> ft = FeatureType.parse("4s+2v+2p")
+        >>> tokens = GeometricTokens(torch.randn(3, 5, ft.dim), SE3.random((3, 5)), ft)
+        >>> tokens.transform(SE3.random((3,))).features is tokens.features
+        True
     """
 
     __slots__ = ("features", "poses", "feature_type", "mask")

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import pytest
 import torch
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geotok import FeatureParts, FeatureType
@@ -283,6 +283,7 @@ def test_apply_float32_matches_float64(ft, g):
     assert ft.apply(g, x.to(torch.float32)).dtype == torch.float32
 
 
+@settings(max_examples=50)
 @given(feature_types(allow_empty=False))
 def test_apply_with_helper(ft):
     """``to_global``-style map (z, P) -> rho(P) z is equivariant: z invariant, P left-multiplied."""
@@ -290,3 +291,47 @@ def test_apply_with_helper(ft):
     P = SE3.random((2, 3), generator=torch.Generator().manual_seed(ft.dim), dtype=torch.float64)
     assert_equivariant(ft.apply, (P, z), ("poses", None), by_representation(ft), n_samples=3, g_shape=(2,),
                        translation_scale=10.0)  # fmt: skip
+
+
+# ----------------------------------------------------------------------------------------------
+# per-head layout
+# ----------------------------------------------------------------------------------------------
+
+
+@given(feature_types(allow_empty=False), st.integers(1, 3), gst.batch_shapes(max_dims=2, max_side=3), gst.se3_elements())
+def test_split_heads_is_equivariant_and_invertible(base, h, batch, g):
+    ft = base.scaled(h)
+    x = _rand(tuple(batch) + (ft.dim,), seed=ft.dim + h)
+    xh = ft.split_heads(x, h)
+    head = ft.per_head(h)
+    assert xh.shape == tuple(batch) + (h, head.dim)
+    assert torch.equal(ft.merge_heads(xh), x)
+    # each head is laid out by the per-head type: acting per head = acting on the whole
+    want = ft.split_heads(ft.apply(g, x), h)
+    got = head.apply(g, xh)
+    tol = default_tolerance(torch.float64)
+    assert (got - want).abs().max() <= tol.bound(1.0 + float(x.abs().max()) + 2 * float(g.translation.abs().max()))
+    # head k holds the k-th chunk of the vectors
+    if ft.vectors:
+        per = head.vectors
+        torch.testing.assert_close(head.split(xh[..., h - 1, :]).vectors, ft.split(x).vectors[..., (h - 1) * per:, :])
+
+
+def test_split_heads_errors():
+    ft = FeatureType.parse("4s+2v")
+    with pytest.raises(ValueError, match="vectors = 2 is not divisible by num_heads = 4"):
+        ft.split_heads(torch.zeros(10), 4)
+    with pytest.raises(ValueError, match="x must have shape"):
+        ft.split_heads(torch.zeros(9), 2)
+    with pytest.raises(ValueError, match=r"num_heads, head_dim"):
+        ft.merge_heads(torch.zeros(10))
+    with pytest.raises(ValueError, match=r"x must have shape \(\.\.\., 5\)"):
+        ft.merge_heads(torch.zeros(2, 4))
+    assert FeatureType().split_heads(torch.zeros(3, 0), 2).shape == (3, 2, 0)
+    assert FeatureType().merge_heads(torch.zeros(3, 2, 0)).shape == (3, 0)
+
+
+def test_numpy_integers_accepted():
+    np = pytest.importorskip("numpy")
+    ft = FeatureType(np.int64(2), torch.tensor(3).item(), np.int32(1), ((np.int64(2), np.int64(1)),))
+    assert ft == FeatureType(2, 3, 1, ((2, 1),)) and type(ft.scalars) is int

@@ -129,6 +129,8 @@ def cameras(draw, dtype=torch.float64):
     return FisheyeCamera(K, k, width=width, height=height)
 
 
+@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated")  # raised inside torch.func.jacfwd
+@settings(max_examples=80)  # a forward-mode Jacobian per example
 @given(cameras(), se3_elements(batch_shape=(2,)), st.integers(1, 6), st.integers(1, 6))
 def test_ray_frames_properties(cam, M, Hf, Wf):
     frames, valid = ray_frames(cam, M, feature_size=(Hf, Wf), return_valid=True)
@@ -188,17 +190,17 @@ def test_cells_outside_the_fisheye_domain_are_flagged():
     torch.testing.assert_close(R.transpose(-1, -2) @ R, torch.eye(3, dtype=torch.float64).expand_as(R), atol=1e-12, rtol=0)
 
 
-@settings(max_examples=50)
-@given(cameras(), dtypes(), st.sampled_from([(), (3,)]), st.integers(0, 2**31 - 1))
-def test_ray_frames_are_equivariant(cam, dtype, g_shape, seed):
+@settings(max_examples=100)
+@given(cameras(), dtypes(), se3_elements(batch_shape=st.sampled_from([(), (3,)])), st.integers(0, 2**31 - 1))
+def test_ray_frames_are_equivariant(cam, dtype, g, seed):
+    """g drawn by geotok.testing's strategies: near identity, near pi, large translations; per-sample or global."""
     cam = cam.to(dtype)
     M = SE3.random((3,), generator=torch.Generator().manual_seed(seed), translation_scale=3.0, dtype=dtype)
 
     def fn(M):
         return ray_frames(cam, M, feature_size=(3, 4))
 
-    assert_equivariant(fn, (M,), left_multiply_poses, left_multiply_poses, g_shape=g_shape, seed=seed,
-                       translation_scale=100.0)
+    assert_equivariant(fn, (M,), left_multiply_poses, left_multiply_poses, g=g)
 
 
 @given(se3_elements(batch_shape=(3,)), se3_elements())
@@ -277,3 +279,38 @@ def test_bad_inputs_raise():
     with pytest.raises(ValueError, match="does not broadcast"):
         K = cam.intrinsics.expand(2, 3, 3)
         ray_frames(PinholeCamera(K, width=64, height=48), SE3.identity((3,)), feature_size=(2, 2))
+
+
+def test_plotting_helpers_draw_cameras_rays_and_frames():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import numpy as np
+
+    from geotok.plotting import plot_camera, plot_frames, plot_rays, set_axes_equal
+
+    cam = FisheyeCamera(torch.tensor([[20.0, 0.0, 50.0], [0.0, 20.0, 40.0], [0.0, 0.0, 1.0]], dtype=torch.float64),
+                        torch.zeros(4, dtype=torch.float64), width=100, height=80, max_incidence=math.radians(100))
+    M = SE3.random(generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    frames = ray_frames(cam, M, feature_size=(2, 3))
+    fig = plt.figure()
+    ax = fig.add_subplot(projection="3d")
+    plot_camera(ax, cam, M, scale=0.5, samples=10)
+    # the corners lie beyond 100 degrees: the border has gaps (NaN) and no corner lines are drawn
+    assert len(ax.lines) == 1
+    assert np.isnan(np.asarray(ax.lines[0].get_data_3d(), dtype=float)).any()
+    plot_rays(ax, M.translation, frames.rotation[..., 2], length=0.5)
+    plot_frames(ax, frames, length=0.1, at_distance=0.5)
+    assert len(ax.collections) == 4  # the rays, then the x, y and z axes
+    set_axes_equal(ax, frames.translation)
+    pin = PinholeCamera(fx=10.0, fy=10.0, cx=5.0, cy=5.0, width=11, height=11)
+    plot_camera(ax, pin, M.as_matrix())
+    assert len(ax.lines) == 1 + 1 + 4  # border + 4 corner lines
+    with pytest.raises(ValueError, match="one camera"):
+        plot_camera(ax, pin.expand((2,)))
+    with pytest.raises(TypeError, match="frames"):
+        plot_frames(ax, torch.eye(4))
+    with pytest.raises(ValueError, match="directions"):
+        plot_rays(ax, torch.zeros(3), torch.zeros(4, 2))
+    plt.close(fig)

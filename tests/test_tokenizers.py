@@ -39,8 +39,10 @@ def feature_maps(dtype, seed=0):
 
 
 @settings(max_examples=30)
-@given(dtypes(), st.sampled_from([(), (B,)]), st.integers(0, 2**31 - 1))
-def test_ray_tokenizer_is_equivariant_for_several_cameras(dtype, g_shape, seed):
+@given(dtypes(), se3_elements(batch_shape=st.sampled_from([(), (B,)])), st.integers(0, 2**31 - 1))
+def test_ray_tokenizer_is_equivariant_for_several_cameras(dtype, g, seed):
+    """Three cameras at once (per-sample pinhole, fisheye, equidistant; moving and fixed); g from
+    geotok.testing's strategies (near identity, near pi, large translations), global or per sample."""
     torch.manual_seed(seed)
     tok = RayTokenizer(8, FT).to(dtype)
     cams = three_cameras(dtype)
@@ -53,8 +55,7 @@ def test_ray_tokenizer_is_equivariant_for_several_cameras(dtype, g_shape, seed):
     def fn(m1, m2, m3):
         return tokenize_views([(maps[0], cams[0], m1), (maps[1], cams[1], m2), (maps[2], cams[2], m3)], tok)
 
-    report = assert_equivariant(fn, (wrist, fixed, side), left_multiply_poses, transform_tokens, g_shape=g_shape,
-                                seed=seed, n_samples=2, translation_scale=50.0)
+    report = assert_equivariant(fn, (wrist, fixed, side), left_multiply_poses, transform_tokens, g=g)
     assert report.passed
     out = fn(wrist, fixed, side)
     assert out.features.shape == (B, 9 + 12 + 4, FT.dim) and out.poses.shape == (B, 25) and out.mask is None
@@ -81,8 +82,8 @@ def test_ray_tokenizer_features_and_poses():
     M = SE3.random((B,), generator=torch.Generator().manual_seed(0), dtype=torch.float64)
     out = tok(fmap, pin, M)
     assert isinstance(out, GeometricTokens) and out.feature_type == FT
-    # features: the 1x1 projection of each cell, row-major order
-    W, b = tok.proj.weight[:, :, 0, 0], tok.proj.bias
+    # features: the 1x1 projection (a linear map) of each cell, row-major order
+    W, b = tok.proj.weight, tok.proj.bias
     ref = torch.einsum("oc,bchw->bhwo", W, fmap).reshape(B, 9, FT.dim) + b
     torch.testing.assert_close(out.features, ref)
     # poses: the ray frames of the cell centres of that camera and those extrinsics
@@ -168,16 +169,15 @@ def test_ray_tokenizer_bad_inputs():
         tok(fmap, mirrored, M)
 
 
-@settings(max_examples=50)
-@given(dtypes(), st.sampled_from([(), (B,)]), st.integers(0, 2**31 - 1))
-def test_pose_tokenizer_is_equivariant(dtype, g_shape, seed):
+@settings(max_examples=100)
+@given(dtypes(), se3_elements(batch_shape=st.sampled_from([(), (B,)])), st.integers(0, 2**31 - 1))
+def test_pose_tokenizer_is_equivariant(dtype, g, seed):
     torch.manual_seed(seed)
     tok = PoseTokenizer(2, FT).to(dtype)
     gen = torch.Generator().manual_seed(seed)
     pose = SE3.random((B,), generator=gen, translation_scale=2.0, dtype=dtype)
     state = torch.randn(B, 2, generator=gen, dtype=torch.float64).to(dtype)
-    assert_equivariant(tok, (pose, state), (left_multiply_poses, None), transform_tokens, g_shape=g_shape, seed=seed,
-                       n_samples=2, translation_scale=50.0)
+    assert_equivariant(tok, (pose, state), (left_multiply_poses, None), transform_tokens, g=g)
 
 
 def test_pose_tokenizer_token():
@@ -216,3 +216,18 @@ def test_pose_tokenizer_bad_inputs():
         PoseTokenizer(-1, FT)
     with pytest.raises(ValueError, match="state must be None"):
         PoseTokenizer(0, FT)(pose, torch.zeros(B, 2))
+
+
+def test_tutorial_snippets_run():
+    """The code blocks of docs/tutorials/pixels_to_tokens.rst run in order (the docs build does not execute them)."""
+    import re
+    from pathlib import Path
+
+    src = (Path(__file__).resolve().parents[1] / "docs" / "tutorials" / "pixels_to_tokens.rst").read_text()
+    blocks = re.findall(r"\.\. code-block:: python\n\n((?:   .*\n|\n)+)", src)
+    assert len(blocks) >= 7
+    code = "\n".join("\n".join(line[3:] for line in b.splitlines()) for b in blocks)
+    namespace: dict = {}
+    exec(compile(code, "pixels_to_tokens.rst", "exec"), namespace)  # noqa: S102
+    assert namespace["tokens"].features.shape == (4, 22, 64)
+    assert namespace["report"].passed

@@ -89,7 +89,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             if home is not None and not args.no_home and not args.dry_run and hasattr(hw.arm, "move_to"):
                 hw.arm.move_to(home)
             loop = ControlLoop(hw.arm, hw.cameras, policy, build_safety(config), rate_hz=config.rate_hz,
-                               max_steps=args.max_steps, dry_run=args.dry_run, on_step=on_step)
+                               n_action_steps=config.n_action_steps, max_steps=args.max_steps, dry_run=args.dry_run,
+                               on_step=on_step)
             result = loop.run()
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -34,6 +34,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-episodes", type=int, default=None, help="convert at most N demonstrations")
     parser.add_argument("--filter-key", default=None, help="only the demos of mask/<key> (e.g. train, valid)")
     parser.add_argument("--compression", choices=["gzip", "lzf", "none"], default="gzip")
+    parser.add_argument("--workers", type=int, default=1, help="parallel processes (each renders on its own)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
@@ -48,6 +49,7 @@ def main(argv: list[str] | None = None) -> int:
         max_episodes=args.max_episodes,
         filter_key=args.filter_key,
         compression=None if args.compression == "none" else args.compression,
+        workers=args.workers,
         progress=not args.no_progress,
     )
     ok = sum(bool(r["success"]) for r in summary["reports"])

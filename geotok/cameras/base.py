@@ -29,7 +29,6 @@ any ``(*S, D)``.
 
 from __future__ import annotations
 
-import math
 from typing import Any, ClassVar, Sequence
 
 import torch
@@ -500,13 +499,3 @@ class CameraModel:
     def __repr__(self) -> str:
         batch = f", batch_shape={tuple(self.batch_shape)}" if len(self.batch_shape) else ""
         return f"{type(self).__name__}(width={self.width}, height={self.height}{batch}, dtype={self.dtype})"
-
-
-def _safe_norm(x: Tensor, dim: int = -1, eps: float = 0.0) -> Tensor:
-    """Euclidean norm whose gradient is finite (zero) at the origin."""
-    sq = (x * x).sum(dim)
-    small = sq <= eps
-    return torch.where(small, torch.zeros_like(sq), torch.sqrt(torch.where(small, torch.ones_like(sq), sq)))
-
-
-PI = math.pi

@@ -17,6 +17,7 @@ from geotok.groups.reps import (
     SO2Rep,
     VectorRep,
     WignerDRep,
+    wigner_d,
 )
 from geotok.groups.se3 import SE3
 from geotok.groups.so3 import (
@@ -57,6 +58,7 @@ __all__ = [
     "WignerDRep",
     "SO2Rep",
     "DirectSumRep",
+    "wigner_d",
     "euler_to_matrix",
     "geodesic_angle",
     "matrix_to_euler",

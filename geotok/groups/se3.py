@@ -105,6 +105,10 @@ class SE3:
                 ) from None
             check_finite(translation, "translation")
             check_rotation_matrix(rotation, "rotation")
+        elif rotation.shape[:-2] == translation.shape[:-1]:  # the common case: no broadcasting
+            self.rotation = rotation
+            self.translation = translation
+            return
         else:
             batch = torch.broadcast_shapes(rotation.shape[:-2], translation.shape[:-1])
         if rotation.shape[:-2] != batch:
@@ -289,6 +293,7 @@ class SE3:
         return SE3.unchecked(R, t)
 
     def __matmul__(self, other: object) -> SE3:
+        """``a @ b``: composition, ``(a @ b)(x) == a(b(x))``; batch shapes broadcast."""
         if not isinstance(other, SE3):
             return NotImplemented
         return self.compose(other)
@@ -360,14 +365,17 @@ class SE3:
 
     @property
     def dtype(self) -> torch.dtype:
+        """Floating dtype of both tensors."""
         return self.rotation.dtype
 
     @property
     def device(self) -> torch.device:
+        """Device of both tensors."""
         return self.rotation.device
 
     @property
     def requires_grad(self) -> bool:
+        """Whether either tensor requires gradients."""
         return self.rotation.requires_grad or self.translation.requires_grad
 
     def numel(self) -> int:
@@ -375,6 +383,7 @@ class SE3:
         return self.shape.numel()
 
     def __len__(self) -> int:
+        """Size of the first batch dimension (``TypeError`` for batch shape ``()``)."""
         if self.ndim == 0:
             raise TypeError("len() of a 0-d SE3 (batch shape ())")
         return self.shape[0]
@@ -384,6 +393,10 @@ class SE3:
             yield self[i]
 
     def __getitem__(self, index: Any) -> SE3:
+        """Index the batch dimensions like a tensor (ints, slices, ``...``, ``None``, index and bool tensors).
+
+        The matrix dimensions are never indexed: ``g[..., 0]`` selects along the last *batch* dimension.
+        """
         idx = index if isinstance(index, tuple) else (index,)
         consumed = 0
         for item in idx:

@@ -32,6 +32,7 @@ from geotok.groups.validation import (
     check_shape,
     check_tensor,
     check_unit_quaternion,
+    det3,
 )
 
 __all__ = [
@@ -578,6 +579,13 @@ def _safe_hypot(a: Tensor, b: Tensor) -> Tensor:
     return _safe_sqrt(a * a + b * b)
 
 
+def _safe_atan2(y: Tensor, x: Tensor) -> Tensor:
+    """``atan2(y, x)`` with the same values, but a zero (not NaN) gradient at ``x = y = 0``."""
+    zero = (x == 0) & (y == 0)
+    safe = torch.atan2(torch.where(zero, torch.zeros_like(y), y), torch.where(zero, torch.ones_like(x), x))
+    return torch.where(zero, torch.atan2(y, x).detach(), safe)
+
+
 def matrix_to_euler(R: Tensor, seq: str) -> Tensor:
     """Euler angles (radians, each in ``[-pi, pi]``) from rotation matrices, with scipy's semantics.
 
@@ -611,9 +619,9 @@ def matrix_to_euler(R: Tensor, seq: str) -> Tensor:
         c = quat[..., j] + quat[..., 3]
         d = quat[..., k] * sign - quat[..., i]
     eps = 1e-7
-    half_sum = torch.atan2(b, a)
-    half_diff = torch.atan2(d, c)
-    mid = 2 * torch.atan2(_safe_hypot(c, d), _safe_hypot(a, b))
+    half_sum = _safe_atan2(b, a)
+    half_diff = _safe_atan2(d, c)
+    mid = 2 * _safe_atan2(_safe_hypot(c, d), _safe_hypot(a, b))
     case1 = mid.abs() <= eps
     case2 = (mid - math.pi).abs() <= eps
     case0 = ~(case1 | case2)
@@ -664,7 +672,7 @@ class _ProjectToSO3(torch.autograd.Function):
     @staticmethod
     def forward(ctx, M: Tensor) -> Tensor:  # type: ignore[override]
         U, S, Vh = torch.linalg.svd(M)
-        d = torch.sign(torch.linalg.det(U @ Vh))
+        d = torch.sign(det3(U @ Vh))
         d = torch.where(d == 0, torch.ones_like(d), d)
         ones = torch.ones_like(d)
         D = torch.stack([ones, ones, d], dim=-1)  # (..., 3)
@@ -707,8 +715,8 @@ def project_to_so3(M: Tensor) -> Tensor:
 
 def random_quat_wxyz(
     shape: ShapeLike = (),
-    *,
     generator: torch.Generator | None = None,
+    *,
     dtype: torch.dtype | None = None,
     device: torch.device | str | None = None,
 ) -> Tensor:
@@ -736,8 +744,8 @@ def random_quat_wxyz(
 
 def random_rotation(
     shape: ShapeLike = (),
-    *,
     generator: torch.Generator | None = None,
+    *,
     dtype: torch.dtype | None = None,
     device: torch.device | str | None = None,
 ) -> Tensor:

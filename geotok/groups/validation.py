@@ -27,6 +27,7 @@ __all__ = [
     "rotation_tolerance",
     "quaternion_tolerance",
     "format_shape",
+    "det3",
 ]
 
 
@@ -142,6 +143,17 @@ def quaternion_tolerance(dtype: torch.dtype) -> float:
     return rotation_tolerance(dtype)
 
 
+def det3(M: Tensor) -> Tensor:
+    """Determinants of 3x3 matrices ``(..., 3, 3) -> (...)`` by the triple product.
+
+    Much cheaper than :func:`torch.linalg.det` for small batches on the CPU (which goes through a
+    batched LU factorization).
+    """
+    c0, c1, c2 = M[..., :, 0], M[..., :, 1], M[..., :, 2]
+    c0, c1 = torch.broadcast_tensors(c0, c1)
+    return (torch.linalg.cross(c0, c1, dim=-1) * c2).sum(-1)
+
+
 def check_rotation_matrix(R: Tensor, name: str, atol: float | None = None) -> Tensor:
     """Check that ``R`` holds rotation matrices: shape ``(..., 3, 3)``, finite, orthonormal, det +1.
 
@@ -172,7 +184,7 @@ def check_rotation_matrix(R: Tensor, name: str, atol: float | None = None) -> Te
             f"{name} must be rotation matrices (orthonormal, det +1) of shape (..., 3, 3); "
             f"max |R^T R - I| = {float(err):.3g} exceeds the tolerance {tol:.3g}"
         )
-    det = torch.linalg.det(Rd.to(torch.float64) if Rd.dtype in (torch.float16, torch.bfloat16) else Rd)
+    det = det3(Rd.to(torch.float64) if Rd.dtype in (torch.float16, torch.bfloat16) else Rd)
     if not bool((det > 0).all()):
         raise ValueError(
             f"{name} must be rotation matrices with det +1; got {int((det <= 0).sum())} reflection(s) (det -1)"

@@ -29,6 +29,7 @@ is built here.
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Protocol
 
@@ -488,11 +489,25 @@ def _kinds(head_type: HeadTypeLike) -> list[tuple[str, int, int, int]]:
     return out
 
 
-def _rows(weight: Tensor, bias: Tensor | None, heads: int, dh: int, off: int, width: int) -> tuple[Tensor, Tensor | None]:
-    """Rows of a per-head projection ``(H*dh, C)`` that produce one kind's channels of every head."""
-    w = weight.view(heads, dh, weight.shape[-1])[:, off : off + width].reshape(heads * width, weight.shape[-1])
-    b = None if bias is None else bias.view(heads, dh)[:, off : off + width].reshape(heads * width)
-    return w, b
+@functools.lru_cache(maxsize=256)
+def _kind_major_index(kinds: tuple[tuple[str, int, int, int], ...], heads: int, dh: int, copies: int) -> Tensor:
+    """Row order that turns ``copies`` stacked per-head blocks ``(copies, H, dh)`` kind-major.
+
+    The result lists, for each kind, the rows of that kind for every copy and head:
+    ``[kind 0: (copies, H, w_0) | kind 1: (copies, H, w_1) | ...]``.
+    """
+    rows: list[int] = []
+    for _, off, count, comp in kinds:
+        w = count * comp
+        for c in range(copies):
+            for h in range(heads):
+                base = (c * heads + h) * dh + off
+                rows.extend(range(base, base + w))
+    return torch.tensor(rows, dtype=torch.long)
+
+
+def _index(kinds: list[tuple[str, int, int, int]], heads: int, dh: int, copies: int, device: torch.device) -> Tensor:
+    return _kind_major_index(tuple(kinds), heads, dh, copies).to(device)
 
 
 def _act(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor], comp: int) -> Tensor:
@@ -612,77 +627,90 @@ def gta_multi_head_attention(
 
     width = folded_width(head_type, point_similarity)
     gamma = _gamma(distance_scale, heads, xq)
-    q_parts: list[Tensor] = []
-    k_parts: list[Tensor] = []
-    v_parts: list[Tensor] = []
     kinds = _kinds(head_type)
     sizes = [count * comp for _, _, count, comp in kinds]
-    skip = dh - sum(sizes)  # irreps of multiplicity 0 take no channels; nothing else may be left
-    if skip:
+    if sum(sizes) != dh:
         raise ValueError(f"head_type: its parts do not add up to its dim {dh}")
 
-    def per_kind(weight: Tensor, bias: Tensor | None) -> tuple[tuple[Tensor, ...], tuple[Tensor | None, ...]]:
-        # split (not slice) so that autograd joins the gradients with one cat instead of zero-fills
-        ws = tuple(w.reshape(heads * w.shape[1], weight.shape[-1]) for w in weight.view(heads, dh, -1).split(sizes, dim=1))
-        if bias is None:
-            return ws, (None,) * len(ws)
-        return ws, tuple(c.reshape(-1) for c in bias.view(heads, dh).split(sizes, dim=1))
+    def project(x: Tensor, weights: list[Tensor], biases: list[Tensor | None], frames, wig) -> list[Tensor]:
+        """Kind-major projection of ``len(weights)`` stacked q/k/v maps, moved to the world.
 
-    wq_all, bq_all = per_kind(q_weight, q_bias)
-    wk_all, bk_all = per_kind(k_weight, k_bias)
-    wv_all, bv_all = per_kind(v_weight, v_bias)
-    for i, (kind, off, count, comp) in enumerate(kinds):
-        w = count * comp
-        if self_attn:
-            wcat = torch.cat([wq_all[i], wk_all[i], wv_all[i]])
-            bcat = None if bq_all[i] is None else torch.cat([bq_all[i], bk_all[i], bv_all[i]])
-            y = F.linear(xq, wcat, bcat).view(b * nq, 3 * heads * count, comp)
-            qg, kg, vg = _act(kind, y, *fq, wq, comp).view(b * nq, 3, heads, w).unbind(dim=1)
-        else:
-            yq = F.linear(xq, wq_all[i], bq_all[i]).view(b * nq, heads * count, comp)
-            qg = _act(kind, yq, *fq, wq, comp).view(b * nq, heads, w)
-            wcat = torch.cat([wk_all[i], wv_all[i]])
-            bcat = None if bk_all[i] is None else torch.cat([bk_all[i], bv_all[i]])
-            y = F.linear(xk, wcat, bcat).view(b * nk, 2 * heads * count, comp)
-            kg, vg = _act(kind, y, *fk, wk, comp).view(b * nk, 2, heads, w).unbind(dim=1)
-        if kind == "p" and distance:
-            q_parts.append(qg * (2.0 * gamma)[:, None])
-            k_sq = kg.square().sum(dim=-1, keepdim=True)  # (M, H, 1): sum_c |P_c|^2
-        else:
-            q_parts.append(qg)
-        k_parts.append(kg)
-        v_parts.append(vg)
-    if distance:
-        q_parts.append((-gamma)[:, None].expand(b * nq, heads, 1))
-        k_parts.append(k_sq)
-    for parts, m in ((q_parts, b * nq), (k_parts, b * nk), (v_parts, b * nk)):
+        Returns one tensor ``(M, copies, H, w)`` per kind.
+        """
+        copies = len(weights)
+        idx = _index(kinds, heads, dh, copies, x.device)
+        w_all = (weights[0] if copies == 1 else torch.cat(weights)).index_select(0, idx)
+        b_all = None
+        if biases[0] is not None:
+            b_all = (biases[0] if copies == 1 else torch.cat(biases)).index_select(0, idx)
+        y = F.linear(x.reshape(-1, x.shape[-1]), w_all, b_all)  # (M, copies * H * dh), kind-major
+        m = y.shape[0]
+        out, start = [], 0
+        for (kind, _, count, comp), w in zip(kinds, sizes):
+            block = y[:, start : start + copies * heads * w]
+            start += copies * heads * w
+            if kind != "s":
+                block = _act(kind, block.reshape(m, copies * heads * count, comp), *frames, wig, comp)
+            out.append(block.reshape(m, copies, heads, w))
+        return out
+
+    def fold(parts: list[Tensor], extra: Tensor | None) -> Tensor:
+        m, copies = parts[0].shape[:2]
+        if extra is not None:
+            parts = parts + [extra]
         used = sum(p.shape[-1] for p in parts)
         if used < width:
-            parts.append(zero.expand(m, heads, width - used))
-    qf = torch.cat(q_parts, dim=-1).view(b, nq, heads, width).transpose(1, 2)
-    kf = torch.cat(k_parts, dim=-1).view(b, nk, heads, width).transpose(1, 2)
-    vf = torch.cat(v_parts, dim=-1).view(b, nk, heads, width).transpose(1, 2)
+            parts = parts + [zero.expand(m, copies, heads, width - used)]
+        return torch.cat(parts, dim=-1)  # (M, copies, H, width)
+
+    p_kind = next((i for i, kd in enumerate(kinds) if kd[0] == "p"), None)
+    neg_gamma = (-gamma)[:, None]  # (H, 1)
+    if self_attn:
+        parts = project(xq, [q_weight, k_weight, v_weight], [q_bias, k_bias, v_bias], fq, wq)
+        extra = None
+        if distance:
+            assert p_kind is not None
+            ones = torch.ones_like(gamma)
+            factor = torch.stack([2.0 * gamma, ones, ones])[:, :, None]  # (3, H, 1): 2 gamma on q's points
+            pts = parts[p_kind] * factor
+            parts[p_kind] = pts
+            k_sq = pts[:, 1].square().sum(dim=-1, keepdim=True)  # (M, H, 1): sum_c |P_c|^2
+            m = pts.shape[0]
+            extra = torch.stack([neg_gamma.expand(m, heads, 1), k_sq, zero.expand(m, heads, 1)], dim=1)
+        buf = fold(parts, extra)
+        qf, kf, vf = (buf[:, i].view(b, nq, heads, width).transpose(1, 2) for i in range(3))
+    else:
+        q_parts = project(xq, [q_weight], [q_bias], fq, wq)
+        kv_parts = project(xk, [k_weight, v_weight], [k_bias, v_bias], fk, wk)
+        q_extra = kv_extra = None
+        if distance:
+            assert p_kind is not None
+            q_parts[p_kind] = q_parts[p_kind] * (2.0 * gamma)[:, None]
+            q_extra = neg_gamma.expand(b * nq, 1, heads, 1)
+            k_sq = kv_parts[p_kind][:, 0].square().sum(dim=-1, keepdim=True)
+            kv_extra = torch.stack([k_sq, zero.expand(b * nk, heads, 1)], dim=1)
+        qf = fold(q_parts, q_extra)[:, 0].view(b, nq, heads, width).transpose(1, 2)
+        kv = fold(kv_parts, kv_extra)
+        kf = kv[:, 0].view(b, nk, heads, width).transpose(1, 2)
+        vf = kv[:, 1].view(b, nk, heads, width).transpose(1, 2)
 
     attn_mask, is_causal = attention_mask(key_mask, causal, nq, nk)
     o = F.scaled_dot_product_attention(
         qf, kf, vf, attn_mask=attn_mask, dropout_p=dropout_p, is_causal=is_causal, scale=1.0 / math.sqrt(dh)
-    ).transpose(1, 2)  # (B, Nq, H, width)
+    )  # (B, H, Nq, width)
+    o = o.transpose(1, 2).reshape(b * nq, heads, width)
 
-    out: Tensor | None = None
-    cout = out_weight.shape[0]
-    o_kinds = o.split(sizes + ([width - dh] if width > dh else []), dim=-1)
-    cols_all = out_weight.view(cout, heads, dh).split(sizes, dim=2)
-    for i, (kind, off, count, comp) in enumerate(kinds):
-        w = count * comp
-        ok = o_kinds[i].reshape(b * nq, heads * count, comp)
-        ok = _act_inverse(kind, ok, *fq, wq).reshape(b * nq, heads * w)
-        cols = cols_all[i].reshape(cout, heads * w)
-        if out is None:
-            out = F.linear(ok, cols, out_bias)
+    local: list[Tensor] = []
+    for (kind, off, count, comp), w in zip(kinds, sizes):
+        ok = o[..., off : off + w]
+        if kind == "s":
+            local.append(ok.reshape(b * nq, heads * w))
         else:
-            out = torch.addmm(out, ok, cols.t())
-    assert out is not None
-    out = out.view(b, nq, cout)
+            ok = _act_inverse(kind, ok.reshape(b * nq, heads * count, comp), *fq, wq)
+            local.append(ok.reshape(b * nq, heads * w))
+    o_local = local[0] if len(local) == 1 else torch.cat(local, dim=-1)  # (M, H * dh), kind-major
+    cols = out_weight.index_select(1, _index(kinds, heads, dh, 1, out_weight.device))
+    out = F.linear(o_local, cols, out_bias).view(b, nq, -1)
     rows = visible_rows(key_mask, causal, nq)
     if query_mask is not None:
         rows = query_mask if rows is None else rows & query_mask

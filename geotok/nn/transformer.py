@@ -106,8 +106,10 @@ class GeometricTransformerEncoder(nn.Module):
         num_layers: number of blocks.
         num_heads: attention heads per block.
         final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` after the last block.
-        head_type, hidden_dim, activation, point_similarity, distance_scale, learn_distance_scale,
-            dropout, attention_dropout, norm_eps: passed to every block.
+
+    The other arguments (``head_type``, ``hidden_dim``, ``activation``, ``point_similarity``,
+    ``distance_scale``, ``learn_distance_scale``, ``dropout``, ``attention_dropout``, ``norm_eps``)
+    are passed to every block, see :class:`GeometricTransformerEncoderLayer`.
 
     Shapes:
         tokens ``(..., N)`` -> tokens ``(..., N)`` (same poses and mask).
@@ -170,8 +172,10 @@ class GeometricTransformerDecoderLayer(nn.Module):
         num_heads: attention heads (self- and cross-attention).
         head_type: per-head type of both attentions (default ``feature_type.per_head(num_heads)``).
         causal: default for :meth:`forward`: token ``t`` attends to tokens ``<= t`` in self-attention.
-        hidden_dim, activation, point_similarity, distance_scale, learn_distance_scale, dropout,
-            attention_dropout, norm_eps: as in :class:`GeometricTransformerEncoderLayer`.
+
+    The other arguments (``hidden_dim``, ``activation``, ``point_similarity``, ``distance_scale``,
+    ``learn_distance_scale``, ``dropout``, ``attention_dropout``, ``norm_eps``) are as in
+    :class:`GeometricTransformerEncoderLayer`.
     """
 
     def __init__(
@@ -241,8 +245,10 @@ class GeometricTransformerDecoder(nn.Module):
         num_heads: attention heads per block.
         causal: default causal self-attention.
         final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` after the last block.
-        head_type, hidden_dim, activation, point_similarity, distance_scale, learn_distance_scale,
-            dropout, attention_dropout, norm_eps: passed to every block.
+
+    The other arguments (``head_type``, ``hidden_dim``, ``activation``, ``point_similarity``,
+    ``distance_scale``, ``learn_distance_scale``, ``dropout``, ``attention_dropout``, ``norm_eps``)
+    are passed to every block, see :class:`GeometricTransformerDecoderLayer`.
 
     Shapes:
         tokens ``(..., N)``, memory ``(..., M)`` -> tokens ``(..., N)`` (same poses and mask).

@@ -9,7 +9,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from hypothesis import assume, given
+from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
 from geotok.cameras import EquidistantCamera, FisheyeCamera
@@ -107,6 +107,22 @@ def test_agrees_with_opencv_fisheye(cam, seed):
     np.testing.assert_allclose(d_ours.numpy(), ray, atol=1e-8)
 
 
+@given(fisheye_cameras(skew=True, min_incidence=math.radians(80)), st.integers(0, 2**31 - 1))
+def test_skew_matches_opencv_fisheye_alpha(cam, seed):
+    """OpenCV's fisheye ignores K[0, 1] and takes the skew as alpha: u = fx (x_d + alpha y_d) + cx."""
+    gen = torch.Generator().manual_seed(seed)
+    theta = torch.rand(50, generator=gen, dtype=torch.float64) * math.radians(75)
+    phi = torch.rand(50, generator=gen, dtype=torch.float64) * 2 * math.pi
+    d = directions(theta, phi)
+    K = cam.intrinsics.numpy().copy()
+    alpha = K[0, 1] / K[0, 0]
+    K[0, 1] = 0.0
+    ref, _ = cv2.fisheye.projectPoints(d.numpy().reshape(-1, 1, 3), np.zeros(3), np.zeros(3), K,
+                                       cam.distortion.numpy().reshape(4, 1), alpha=alpha)
+    px, _ = cam.project(d)
+    np.testing.assert_allclose(px.numpy(), ref.reshape(-1, 2), atol=1e-7 * (1 + np.abs(ref).max()))
+
+
 @given(st.integers(0, 2**31 - 1), st.floats(30.0, 300.0))
 def test_zero_distortion_equals_equidistant(seed, f):
     gen = torch.Generator().manual_seed(seed)
@@ -130,6 +146,7 @@ def test_zero_distortion_equals_equidistant(seed, f):
     torch.testing.assert_close(fish.project(pts)[0], pe, atol=1e-10, rtol=0)
 
 
+@settings(max_examples=60)  # five reverse-mode Jacobians per example
 @given(fisheye_cameras(), st.integers(0, 2**31 - 1))
 def test_unproject_jacobian_is_exact(cam, seed):
     gen = torch.Generator().manual_seed(seed)
@@ -245,6 +262,7 @@ def test_bad_intrinsics_raise():
         EquidistantCamera(K_of(40.0, 40.0, 50.0, 40.0), width=100, height=80, distortion=[0.0] * 4)
 
 
+@settings(max_examples=60)  # four cameras built per example
 @given(fisheye_cameras(batch=(3,)), st.integers(0, 2**31 - 1))
 def test_batched_cameras_match_per_sample(cam, seed):
     assert cam.batch_shape == (3,)

@@ -6,7 +6,7 @@ import cv2
 import numpy as np
 import pytest
 import torch
-from hypothesis import given
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geotok.cameras import CAMERA_MODELS, EquidistantCamera, FisheyeCamera, PinholeCamera, camera_from_parameters
@@ -112,6 +112,7 @@ def test_batched_intrinsics_match_per_sample(params, seed):
         cam.unproject(torch.zeros(2, 5, 2, dtype=torch.float64))
 
 
+@settings(max_examples=60)  # six reverse-mode Jacobians per example
 @given(pinhole_params(), st.integers(0, 2**31 - 1))
 def test_unproject_jacobian_is_exact(params, seed):
     cam = make(params)

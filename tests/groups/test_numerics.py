@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import math
 
-import mpmath
 import pytest
 import torch
 from torch.autograd import gradcheck
+
+mpmath = pytest.importorskip("mpmath")
 
 from geotok.groups import SE3, so3
 from geotok.groups.so3 import _sinc, _t_minus_sin_over_t3, _vinv_coeff
@@ -74,6 +75,14 @@ def test_gradients_finite_at_singular_points(angle):
     w = leaf(AXIS * angle)
     for out in [so3.so3_exp(w).sum(), SE3.exp(torch.cat([t, w])).as_matrix().sum(), so3.rotvec_to_quat_wxyz(w).sum()]:
         (g,) = torch.autograd.grad(out, (w,))
+        assert torch.isfinite(g).all()
+
+
+@pytest.mark.parametrize("seq", ["xyz", "zxz", "XYX", "ZYX"])
+def test_euler_gradients_finite_in_gimbal_lock(seq):
+    for R in [torch.eye(3, dtype=F64), so3.euler_to_matrix(torch.tensor([0.3, math.pi / 2, 0.2], dtype=F64), seq)]:
+        R = leaf(R)
+        (g,) = torch.autograd.grad(so3.matrix_to_euler(R, seq).sum(), (R,))
         assert torch.isfinite(g).all()
 
 

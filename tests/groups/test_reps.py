@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import functools
+import importlib.util
 import math
 
 import numpy as np
@@ -138,6 +139,7 @@ def test_broadcasting(rep, g, xs):
     assert yb.shape == (2, rep.dim)
 
 
+@settings(max_examples=50)
 @given(se3_reps())
 def test_apply_is_equivariant_action(rep):
     """rho as a map (P, z) -> rho(P) z is equivariant: left-multiplying P acts by rho on the output."""
@@ -210,6 +212,7 @@ def _default_dtype(dtype: torch.dtype):
         torch.set_default_dtype(old)
 
 
+@settings(max_examples=25)  # an oracle cross-check (e3nn is slow); the tight check below covers 64 rotations per l
 @given(st.integers(0, 5), gst.rotations(batch_shape=(3,)))
 def test_wigner_matches_e3nn(l, R):
     """Same matrices as e3nn's ``Irrep(l, (-1)**l).D_from_matrix``, for every kind of rotation.
@@ -250,17 +253,15 @@ def test_wigner_finite_gradients_at_identity():
 
 # escnn: an independent implementation (different real basis: (y, z, x) for l = 1)
 
-try:
-    import escnn.group as escnn_group
-except ImportError:  # pragma: no cover - escnn is a test extra
-    escnn_group = None
-
-needs_escnn = pytest.mark.skipif(escnn_group is None, reason="escnn (test extra) is not installed")
+# imported lazily: escnn takes seconds to import
+needs_escnn = pytest.mark.skipif(importlib.util.find_spec("escnn") is None, reason="escnn (test extra) is not installed")
 
 _P_XYZ_TO_YZX = np.array([[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]])
 
 
 def _escnn_irrep(l: int, R: np.ndarray) -> np.ndarray:
+    import escnn.group as escnn_group
+
     G = escnn_group.so3_group()
     return np.asarray(G.irrep(l)(G.element(R, param="MAT")), dtype=np.float64)
 

@@ -92,7 +92,7 @@ def test_actions_match_homogeneous_matrix(g, x):
     vh = torch.cat([x, torch.zeros(4, 1, dtype=F64)], dim=-1)
     assert torch.allclose(g.transform_vectors(x), (T @ vh.unsqueeze(-1)).squeeze(-1)[..., :3], atol=1e-13)
     assert torch.allclose((g @ g).as_matrix(), T @ T, atol=tol(g, rel=1e-11))
-    assert torch.allclose(g.inverse().as_matrix(), torch.linalg.inv(T), atol=tol(g, rel=1e-10))
+    assert torch.allclose(g.inverse().as_matrix() @ T, torch.eye(4, dtype=F64).expand(4, 4, 4), atol=tol(g, rel=1e-12))
 
 
 @given(gst.se3_elements(batch_shape=shapes))

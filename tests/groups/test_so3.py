@@ -8,11 +8,12 @@ import warnings
 import numpy as np
 import pytest
 import torch
-from hypothesis import given, settings
+from hypothesis import given
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from geotok.groups import so3
+from geotok.groups.validation import det3
 from geotok.testing import strategies as gst
 
 F64 = torch.float64
@@ -25,7 +26,7 @@ ALL_EULER_SEQS = EULER_SEQS + [s.upper() for s in EULER_SEQS]
 def assert_rotation(R: torch.Tensor, atol: float = 1e-12) -> None:
     Rd = R.to(F64)
     assert torch.allclose(Rd.transpose(-1, -2) @ Rd, EYE.expand_as(Rd), atol=atol)
-    assert torch.allclose(torch.linalg.det(Rd), torch.ones(Rd.shape[:-2], dtype=F64), atol=atol)
+    assert torch.allclose(det3(Rd), torch.ones(Rd.shape[:-2], dtype=F64), atol=atol)
 
 
 def angle_of(R: torch.Tensor) -> torch.Tensor:
@@ -142,11 +143,15 @@ def test_quaternion_conventions_explicit():
 
 
 @given(rotvecs(batch_shape=(5,)))
-def test_exp_matches_scipy_and_matrix_exp(w):
+def test_exp_matches_scipy(w):
     R = so3.so3_exp(w)
     assert_rotation(R)
     np.testing.assert_allclose(R.numpy(), Rotation.from_rotvec(w.numpy()).as_matrix(), atol=1e-14)
-    assert torch.allclose(R, torch.linalg.matrix_exp(so3.so3_hat(w)), atol=1e-13)
+
+
+def test_exp_matches_matrix_exponential():
+    w = torch.randn(64, 3, generator=torch.Generator().manual_seed(0), dtype=F64) * 2
+    assert torch.allclose(so3.so3_exp(w), torch.linalg.matrix_exp(so3.so3_hat(w)), atol=1e-13)
 
 
 @given(rotvecs(batch_shape=(5,)))
@@ -330,9 +335,8 @@ def test_project_to_so3(R, noise):
     assert_rotation(P)
     # closest rotation in Frobenius norm: no better than P among nearby candidates
     gen = torch.Generator().manual_seed(0)
-    for _ in range(5):
-        Q = P @ so3.so3_exp(0.05 * torch.randn(4, 3, generator=gen, dtype=F64))
-        assert torch.all((M - P).square().sum((-1, -2)) <= (M - Q).square().sum((-1, -2)) + 1e-12)
+    Q = P @ so3.so3_exp(0.05 * torch.randn(8, 4, 3, generator=gen, dtype=F64))
+    assert torch.all((M - P).square().sum((-1, -2)) <= (M - Q).square().sum((-1, -2)) + 1e-12)
     # a reflection projects to a rotation
     assert_rotation(so3.project_to_so3(-R))
 

@@ -313,6 +313,13 @@ def test_dataset_round_trip_and_meta(tmp_path):
         w2.add_episode(make_episode(T=3, H=10))
     with pytest.raises(ValueError, match=r"gripper_dim"):
         w2.add_episode(make_episode(T=3, gripper_dim=1))
+    with pytest.raises(ValueError, match=r"meta\.camera_models: the dataset .* has cameras \['front', 'wrist'\], got \['front'\]"):
+        DatasetWriter(root, {"camera_models": {"front": "pinhole"}})
+    with pytest.raises(ValueError, match=r"meta\.camera_models\['wrist'\]: the dataset has 'pinhole', got 'fisheye'"):
+        DatasetWriter(root, {"camera_models": {"front": "pinhole", "wrist": "fisheye"}})
+    with pytest.raises(ValueError, match=r"meta\.robot_names: the dataset .* has robots \['robot0'\]"):
+        DatasetWriter(root, {"robot_names": ["robot0", "robot1"]})
+    assert set(EpisodeDataset(root).meta["cameras"]) == {"front", "wrist"}  # refused declarations change nothing
     with pytest.raises(ValueError, match=r"meta\.camera_models\['front'\]: expected one of"):
         DatasetWriter(tmp_path / "other", {"camera_models": {"front": "orthographic"}})
     with pytest.raises(ValueError, match=r"meta: unknown fields \['fps'\]"):
@@ -464,3 +471,24 @@ def test_metadata_json_round_trip(tmp_path_factory, T, meta):
     w = DatasetWriter(d / "ds", {"metadata": meta})
     assert EpisodeDataset(d / "ds").meta["metadata"] == meta
     assert w.meta["metadata"] == meta
+
+
+def test_meta_behind_the_files_is_reconciled(tmp_path):
+    """A crash between an episode's rename and the meta.json update loses nothing."""
+    root = tmp_path / "ds"
+    w = DatasetWriter(root, {"task": "Lift"})
+    w.add_episode(make_episode(T=4, seed=0))
+    stale = (root / "meta.json").read_text()
+    w.add_episode(make_episode(T=6, seed=1))
+    (root / "meta.json").write_text(stale)  # as if the process died right after os.replace of episode 1
+    ds = EpisodeDataset(root)
+    assert len(ds) == 2 and ds.num_steps(1) == 6 and list(ds.episode_lengths) == [4, 6]
+    DatasetWriter(root)
+    m = json.loads((root / "meta.json").read_text())
+    assert m["num_episodes"] == 2 and m["num_steps"] == 10
+    # a meta.json from before the first episode (no cameras declared yet)
+    meta = json.loads(stale)
+    meta.update(cameras={}, robots={}, episodes=[], num_episodes=0, num_steps=0)
+    (root / "meta.json").write_text(json.dumps(meta))
+    ds = EpisodeDataset(root)
+    assert ds.camera_models == {"front": "pinhole", "wrist": "pinhole"} and ds.robot_names == ["robot0"]

@@ -7,15 +7,20 @@ texture is sampled there (2x supersampled). A calibration then has to recover th
 
 from __future__ import annotations
 
+import functools
 import json
 
 import cv2
 import numpy as np
 import pytest
+import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from geotok.groups import SE3
+from geotok.testing import assert_equivariant, assert_invariant
+from geotok.testing import strategies as gst
 from raven.real.calibration import (
     Calibration,
     CalibrationError,
@@ -63,8 +68,11 @@ def checkerboard_texture(pattern=PATTERN, square=SQUARE, ppm=2000.0):
     return tex, (margin + 1) * sq - 0.5, sq / square
 
 
-def render(tex, origin_px, ppm, K, dist, model, board_to_camera, size=SIZE, ss=2):
-    """Exact rendering of a planar textured board (z = 0 in its frame) seen by a pinhole or fisheye camera."""
+@functools.lru_cache(maxsize=8)
+def _pixel_rays(model, k_bytes, d_bytes, size, ss):
+    """Camera-frame rays (z = 1) through the sub-pixel centres of an image, from OpenCV's lens models."""
+    K = np.frombuffer(k_bytes).reshape(3, 3)
+    dist = np.frombuffer(d_bytes)
     w, h = size
     u, v = np.meshgrid((np.arange(w * ss) + 0.5) / ss - 0.5, (np.arange(h * ss) + 0.5) / ss - 0.5)
     pts = np.stack([u, v], -1).reshape(-1, 1, 2).astype(np.float64)
@@ -72,7 +80,13 @@ def render(tex, origin_px, ppm, K, dist, model, board_to_camera, size=SIZE, ss=2
         n = cv2.undistortPoints(pts, K, dist).reshape(-1, 2)
     else:
         n = cv2.fisheye.undistortPoints(pts, K, dist).reshape(-1, 2)
-    d = np.concatenate([n, np.ones((n.shape[0], 1))], 1)
+    return np.concatenate([n, np.ones((n.shape[0], 1))], 1)
+
+
+def render(tex, origin_px, ppm, K, dist, model, board_to_camera, size=SIZE, ss=2):
+    """Exact rendering of a planar textured board (z = 0 in its frame) seen by a pinhole or fisheye camera."""
+    w, h = size
+    d = _pixel_rays(model, np.asarray(K, np.float64).tobytes(), np.asarray(dist, np.float64).tobytes(), size, ss)
     r, t = board_to_camera[:3, :3], board_to_camera[:3, 3]
     o = -r.T @ t
     db = d @ r
@@ -247,7 +261,8 @@ REFLECT = [[1.0, 0, 0, 0], [0, 1, 0, 0], [0, 0, -1, 0], [0, 0, 0, 1]]
         (_mutate(["timestamp"], KeyError), "timestamp: the key is missing"),
         (_mutate(["cameras"], {}), "cameras: expected a non-empty mapping"),
         (_mutate(["cameras", "agentview", "model"], "orthographic"), "cameras.agentview.model: expected 'pinhole' or"),
-        (_mutate(["cameras", "agentview", "intrinsics"], KeyError), "cameras.agentview: the key 'intrinsics' is missing"),
+        (_mutate(["cameras", "agentview", "intrinsics"], KeyError),
+         "cameras.agentview: the key 'intrinsics' is missing"),
         (_mutate(["cameras", "agentview", "focal"], 3.0), r"cameras.agentview: unknown keys \['focal'\]"),
         (_mutate(["cameras", "agentview", "image_size"], [640]), r"image_size: expected \[width, height\]"),
         (_mutate(["cameras", "agentview", "image_size"], [640.0, 480.0]), r"image_size: expected \[width, height\]"),
@@ -332,7 +347,8 @@ def test_checkerboard_intrinsics_recover_the_camera(board, model):
     detected = np.concatenate([detect_checkerboard(images[i], PATTERN) for i in res.used]).astype(np.float32)
     hull = cv2.convexHull(detected)
     assert cv2.contourArea(hull) > 0.45 * SIZE[0] * SIZE[1]
-    assert projection_error(K, dist, res.intrinsics, res.distortion, model, region=hull) < 1.0  # sub-pixel wherever boards were seen
+    # sub-pixel wherever the boards were seen
+    assert projection_error(K, dist, res.intrinsics, res.distortion, model, region=hull) < 1.0
     # the board poses are recovered too
     for est, i in zip(res.board_to_camera, res.used):
         np.testing.assert_allclose(est[:3, 3], poses[i][:3, 3], atol=3e-3)
@@ -414,9 +430,6 @@ def test_hand_eye_recovers_the_transform(method):
 
 
 def test_hand_eye_with_noise_and_se3_inputs():
-    from geotok.groups import SE3
-    import torch
-
     x, tcp, target = synthetic_hand_eye(np.random.default_rng(6), 20, noise=2e-3)
     est = calibrate_hand_eye([SE3.from_matrix(torch.from_numpy(g)) for g in tcp], target)
     angle = np.linalg.norm(Rotation.from_matrix(est[:3, :3].T @ x[:3, :3]).as_rotvec())
@@ -439,6 +452,31 @@ def test_eye_to_hand_recovers_a_fixed_camera():
         tcp.append(g)
         target.append(np.linalg.inv(cam_to_base) @ g @ board_to_tcp)
     np.testing.assert_allclose(calibrate_eye_to_hand(tcp, target), cam_to_base, atol=1e-6)
+
+
+@settings(max_examples=50)
+@given(g=gst.se3_elements(), seed=st.integers(0, 2**32 - 1))
+def test_hand_eye_is_invariant_to_the_base_frame(g, seed):
+    """Moving the robot base (every TCP pose left-multiplied by g) leaves camera-to-TCP unchanged."""
+    _, tcp, target = synthetic_hand_eye(np.random.default_rng(seed), 10)
+
+    def solve(tcp_poses: SE3, targets: torch.Tensor) -> torch.Tensor:
+        mats = tcp_poses.as_matrix().detach().double().numpy()
+        return torch.from_numpy(calibrate_hand_eye(list(mats), list(targets.numpy())))
+
+    poses = SE3.from_matrix(torch.from_numpy(np.stack(tcp)))
+    assert_invariant(solve, (poses, torch.from_numpy(np.stack(target))), ("poses", None), g=g, atol=1e-7, rtol=1e-7)
+
+
+@given(g=gst.se3_elements(), b2c=gst.se3_elements(max_translation=1.0), b2w=gst.se3_elements())
+def test_fixed_camera_extrinsics_are_equivariant(g, b2c, b2w):
+    """Moving the world (board-to-world left-multiplied by g) moves the camera with it: c2w -> g c2w."""
+
+    def solve(board_to_camera: SE3, board_to_world: SE3) -> SE3:
+        m = fixed_camera_extrinsics(board_to_camera.as_matrix().numpy(), board_to_world.as_matrix().numpy())
+        return SE3.from_matrix(torch.from_numpy(m), validate=False)
+
+    assert_equivariant(solve, (b2c, b2w), (None, "poses"), "poses", g=g)
 
 
 def test_fixed_camera_extrinsics_compose():

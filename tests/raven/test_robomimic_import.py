@@ -27,17 +27,17 @@ pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[2]
 CAMERAS = ["agentview", "robot0_eye_in_hand"]
-STEPS = 30
+STEPS = 20
 
 
 def _scripted_command(env, t: int, rng: np.random.Generator) -> np.ndarray:
     """Move above the cube, descend, close the gripper; with noise in every component (7-dim delta command)."""
     eef = env.sim.data.site_xpos[env.robots[0].eef_site_id["right"]]
     cube = env.sim.data.body_xpos[env.cube_body_id]
-    goal = cube + np.array([0.0, 0.0, 0.08 if t < 15 else 0.01])
+    goal = cube + np.array([0.0, 0.0, 0.08 if t < 10 else 0.01])
     dpos = np.clip((goal - eef) / 0.05, -1, 1)
     drot = rng.uniform(-0.3, 0.3, 3)
-    grip = -1.0 if t < 24 else 1.0
+    grip = -1.0 if t < 16 else 1.0
     return np.concatenate([dpos + rng.normal(0, 0.1, 3), drot, [grip]]).clip(-1, 1)
 
 
@@ -133,14 +133,19 @@ def _load_scene(env, xml: str) -> None:
     env.sim.reset()
 
 
-def _cube_mask(env, state: np.ndarray, camera: str) -> np.ndarray:
+def _cube_mask(env, state: np.ndarray, camera: str) -> tuple[np.ndarray, np.ndarray]:
+    """Pixels showing the cube (segmentation) and the cube's 8 corners in the world."""
     from raven.sim.cameras import render_segmentation
 
     env.sim.set_state_from_flattened(state)
     env.sim.forward()
     seg = render_segmentation(env.sim, camera, 84, 84)
     cube_geoms = [env.sim.model.geom_name2id(n) for n in env.cube.contact_geoms + env.cube.visual_geoms]
-    return np.isin(seg, cube_geoms)
+    gid = env.sim.model.geom_name2id(env.cube.contact_geoms[0])
+    half = env.sim.model.geom_size[gid]
+    signs = np.array(np.meshgrid([-1, 1], [-1, 1], [-1, 1], indexing="ij")).reshape(3, -1).T
+    corners = env.sim.data.geom_xpos[gid] + (signs * half) @ env.sim.data.geom_xmat[gid].reshape(3, 3).T
+    return np.isin(seg, cube_geoms), corners
 
 
 def test_import_structure(imported):
@@ -176,8 +181,6 @@ def test_import_structure(imported):
 
 
 def test_projection_of_the_cube_lands_on_its_pixels(imported):
-    from robosuite.utils.camera_utils import get_camera_extrinsic_matrix  # noqa: F401  (robosuite present)
-
     from raven.data.robomimic_import import make_env_from_env_args
 
     record, _, root, _ = imported
@@ -190,17 +193,28 @@ def test_projection_of_the_cube_lands_on_its_pixels(imported):
             _load_scene(env, demo["xml"])
             for t in (0, STEPS // 2, STEPS - 1):
                 for c in CAMERAS:
-                    mask = _cube_mask(env, demo["states"][t], c)
+                    mask, corners = _cube_mask(env, demo["states"][t], c)
                     if mask.sum() < 4:
                         continue
                     K, E = ep.cameras[c].intrinsics[t], ep.cameras[c].extrinsics[t]
-                    x = E[:3, :3].T @ (demo["cube"][t] - E[:3, 3])
-                    assert x[2] > 0
-                    u, v = (K @ x)[:2] / x[2]
+
+                    def project(p):
+                        x = (p - E[:3, 3]) @ E[:3, :3]  # world -> camera (OpenCV)
+                        assert np.all(x[..., 2] > 0)
+                        uvw = x @ K.T
+                        return uvw[..., :2] / uvw[..., 2:]
+
                     rows, cols = np.nonzero(mask)
-                    # the projected centre lies on the cube's pixels, near their centroid
-                    assert mask[int(round(v)), int(round(u))], (c, t, u, v)
-                    assert np.hypot(u - cols.mean(), v - rows.mean()) < 0.35 * np.sqrt(mask.sum()) + 1.0
+                    uv = project(corners)
+                    # every cube pixel lies inside the projected box (occlusion by the fingers only removes pixels)
+                    assert cols.min() >= uv[:, 0].min() - 1.0 and cols.max() <= uv[:, 0].max() + 1.0, (c, t)
+                    assert rows.min() >= uv[:, 1].min() - 1.0 and rows.max() <= uv[:, 1].max() + 1.0, (c, t)
+                    # and, when the cube is seen whole (not cut by the image border), they cover most of it
+                    u, v = project(demo["cube"][t])
+                    inside = uv.min() > 0 and uv[:, 0].max() < 83 and uv[:, 1].max() < 83
+                    if t == 0 and inside:
+                        assert mask[int(round(v)), int(round(u))], (c, t, u, v)
+                        assert np.hypot(u - cols.mean(), v - rows.mean()) < 1.0
                     checked[c] += 1
         assert checked["agentview"] >= 4 and checked["robot0_eye_in_hand"] >= 2, checked
     finally:
@@ -268,20 +282,30 @@ def test_old_controller_format_filter_keys_and_cli(tmp_path):
         assert f.demos == ["demo_0", "demo_1"] and f.filter("valid") == ["demo_1"]
         with pytest.raises(ValueError, match=r"filter_key: 'test' is not in the file's masks"):
             f.filter("test")
+    # the CLI, with two worker processes
     out = tmp_path / "out"
     cmd = [sys.executable, str(ROOT / "examples" / "raven" / "import_robomimic.py"), "--input", str(src), "--out", str(out),
-           "--cameras", "agentview", "--height", "48", "--width", "64", "--max-episodes", "1", "--filter-key", "valid"]
+           "--cameras", "agentview", "--height", "48", "--width", "64", "--workers", "2", "--no-progress"]
     res = subprocess.run(cmd, capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     ds = EpisodeDataset(out)
-    assert len(ds) == 1 and ds.episode_metadata(0)["source_demo"] == "demo_1"
-    ep = ds.load_episode(0)
-    assert ep.cameras["agentview"].rgb.shape == (6, 48, 64, 3)
-    np.testing.assert_allclose(ep.cameras["agentview"].intrinsics[0, :2, 2], [31.5, 23.5])
-    np.testing.assert_allclose(ep.robots["robot0"].eef_pos, record["demos"][1]["obs"]["robot0_eef_pos"], atol=1e-6)
-    # world-frame deltas (robosuite <= 1.4) equal base-frame deltas for Lift's axis-aligned base
-    dpos = (ep.actions["robot0"].target_pos - ep.robots["robot0"].eef_pos) / 0.05
-    np.testing.assert_allclose(dpos, record["demos"][1]["actions"][:, :3], atol=1e-6)
+    assert len(ds) == 2
+    by_demo = {ds.episode_metadata(i)["source_demo"]: i for i in range(2)}
+    assert sorted(by_demo) == ["demo_0", "demo_1"]
+    for k, demo in enumerate(record["demos"]):
+        ep = ds.load_episode(by_demo[f"demo_{k}"])
+        assert ep.cameras["agentview"].rgb.shape == (6, 48, 64, 3)
+        np.testing.assert_allclose(ep.cameras["agentview"].intrinsics[0, :2, 2], [31.5, 23.5])
+        np.testing.assert_allclose(ep.robots["robot0"].eef_pos, demo["obs"]["robot0_eef_pos"], atol=1e-6)
+        # world-frame deltas (robosuite <= 1.4) equal base-frame deltas for Lift's axis-aligned base
+        dpos = (ep.actions["robot0"].target_pos - ep.robots["robot0"].eef_pos) / 0.05
+        np.testing.assert_allclose(dpos, demo["actions"][:, :3], atol=1e-6)
+    # in process, a filter key and a limit; appending to an existing dataset
+    summary = import_robomimic(src, out, cameras=["agentview"], height=48, width=64, filter_key="valid",
+                               max_episodes=1, progress=False)
+    assert summary["demos"] == ["demo_1"] and summary["episodes"] == [2]
+    with pytest.raises(ValueError, match=r"height/width: the dataset at .* has camera .agentview. at 48x64, got 84x84"):
+        import_robomimic(src, out, cameras=["agentview"], height=84, width=84, max_episodes=1, progress=False)
 
 
 def test_input_errors(tmp_path):

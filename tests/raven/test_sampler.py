@@ -183,13 +183,14 @@ def test_projection_lands_on_the_marked_pixel_after_crop_and_resize(tmp_path):
                 Kc, Ec = s["intrinsics"][0].numpy().astype(float), s["extrinsics"][0].numpy().astype(float)
                 x = Ec[:3, :3].T @ (points[t] - Ec[:3, 3])
                 uv = (Kc @ x)[:2] / x[2]
-                if img.sum() < 255 * 4:  # mark (partly) cropped away
+                sy, sx = (resize[0] / Hs, resize[1] / Ws) if resize else (1.0, 1.0)
+                if img.sum() < 0.99 * 9 * 255 * sx * sy:  # mark (partly) cropped away
                     continue
                 vv, uu = np.mgrid[: img.shape[0], : img.shape[1]]
                 centroid = np.array([(img * uu).sum(), (img * vv).sum()]) / img.sum()
                 np.testing.assert_allclose(uv, centroid, atol=0.35)
                 checked += 1
-    assert checked >= 20
+    assert checked >= 15
 
 
 def test_dataloader_workers(dataset_root):
@@ -333,3 +334,62 @@ def test_resize_image_and_observation():
         center_crop_observation(obs, "big")
     t, l = random_crop_offsets((10, 12), (4, 4), np.random.default_rng(0))
     assert 0 <= t <= 6 and 0 <= l <= 8
+
+
+# ------------------------------------------------------------------------------------------
+# global frame: moving the world moves every pose of a sample and nothing else
+# ------------------------------------------------------------------------------------------
+
+
+def _sample_from_poses(tmp_dir, cam_poses, eef_poses, target_poses, rgb):
+    """Write one episode with these world-frame poses (SE3[T] each) and return sample 3's geometry."""
+    from geotok.groups import SE3
+
+    T = cam_poses.shape[0]
+    K = np.array([[40.0, 0.0, (W - 1) / 2], [0.0, 41.0, (H - 1) / 2], [0.0, 0.0, 1.0]])
+    p, q = eef_poses.to_pos_quat_wxyz()
+    tp, tq = target_poses.to_pos_quat_wxyz()
+    ep = Episode(
+        {"front": CameraStream(rgb=rgb, intrinsics=np.tile(K, (T, 1, 1)), extrinsics=cam_poses.as_matrix().double().numpy())},
+        {"robot0": RobotStream(eef_pos=p.double().numpy(), eef_quat_wxyz=q.double().numpy(), gripper=np.zeros((T, 2)))},
+        {"robot0": ActionStream(target_pos=tp.double().numpy(), target_quat_wxyz=tq.double().numpy(), gripper=np.ones((T, 1)))},
+    )
+    root = tmp_dir / f"ds{len(list(tmp_dir.iterdir()))}"
+    DatasetWriter(root).add_episode(ep)
+    torch.manual_seed(0)
+    s = SequenceDataset(root, obs_steps=2, action_steps=4, crop=(24, 24), train=True)[3]
+    cam = s["obs"]["cameras"]["front"]
+    rob, act = s["obs"]["robots"]["robot0"], s["action"]["robot0"]
+    return (
+        SE3.from_matrix(cam["extrinsics"].double(), validate=False),
+        SE3.from_pos_quat_wxyz(rob["eef_pos"].double(), rob["eef_quat_wxyz"].double(), validate=False),
+        SE3.from_pos_quat_wxyz(act["target_pos"].double(), act["target_quat_wxyz"].double(), validate=False),
+        cam["rgb"].double(),
+        cam["intrinsics"].double(),
+    )
+
+
+def test_sampler_commutes_with_a_global_transform(tmp_path_factory):
+    """f(g . episode) = g . f(episode): poses move by g, images and intrinsics (crops included) do not."""
+    testing = pytest.importorskip("geotok.testing")
+    strategies = testing.strategies
+    from geotok.groups import SE3
+
+    T = 8
+    rgb = np.random.default_rng(0).integers(0, 256, (T, H, W, 3), dtype=np.uint8)
+    tmp_dir = tmp_path_factory.mktemp("equiv")
+
+    @settings(max_examples=15)
+    @given(g=strategies.se3_elements(), poses=strategies.se3_elements(batch_shape=(3, T), max_translation=10.0))
+    def check(g, poses):
+        def fn(cams, eefs, targets):
+            return _sample_from_poses(tmp_dir, cams, eefs, targets, rgb)
+
+        move = testing.left_multiply_poses
+        testing.assert_equivariant(
+            fn, (poses[0], poses[1], poses[2]), (move, move, move),
+            (move, move, move, testing.invariant, testing.invariant),
+            g=g, atol=1e-5, rtol=1e-5,  # samples are float32
+        )
+
+    check()

@@ -260,3 +260,41 @@ def test_module_under_test(g, dtype):
     fn = lambda x: mlp(torch.cdist(x, x).unsqueeze(-1)).sum((-3, -2))  # noqa: E731
     assert_invariant(fn, x, "points", g, rtol=1e-3 if dtype == F32 else None)
     assert math.isfinite(check_equivariance(fn, x, "points", invariant, g).max_abs_error)
+
+
+# ------------------------------------------------------------------------------------------------
+# the documentation's examples run
+# ------------------------------------------------------------------------------------------------
+
+DOCS = __import__("pathlib").Path(__file__).resolve().parents[2] / "docs"
+
+
+def _python_blocks(rst: str) -> list[str]:
+    """The bodies of the ``.. code-block:: python`` directives of an RST file."""
+    blocks, lines, i = [], rst.splitlines(), 0
+    while i < len(lines):
+        if lines[i].strip() == ".. code-block:: python":
+            i += 1
+            body = []
+            while i < len(lines) and (not lines[i].strip() or lines[i].startswith("   ")):
+                body.append(lines[i][3:])
+                i += 1
+            blocks.append("\n".join(body))
+        else:
+            i += 1
+    return blocks
+
+
+@pytest.mark.parametrize("page", ["tutorials/testing_equivariance.rst", "overview.rst", "conventions.rst"])
+def test_docs_examples_run(page):
+    path = DOCS / page
+    if not path.exists():
+        pytest.skip(f"{page} not found")
+    blocks = _python_blocks(path.read_text())
+    assert blocks, f"no python examples in {page}"
+    namespace: dict = {"__name__": f"docs_{page}"}
+    for block in blocks:
+        exec(compile(block, str(path), "exec"), namespace)  # noqa: S102
+    for name, fn in list(namespace.items()):
+        if name.startswith("test_") and callable(fn):
+            fn()  # the tutorial's own hypothesis tests

@@ -7,9 +7,9 @@ import math
 import pytest
 import torch
 from hypothesis import HealthCheck, find, given, settings
-from hypothesis import strategies as st
 
 from geotok.groups import SE3, so3
+from geotok.groups.validation import det3
 from geotok.testing import strategies as gst
 
 F64 = torch.float64
@@ -25,7 +25,7 @@ def test_rotations_are_rotations(R):
     Rd = R.to(F64)
     tol = 1e-12 if R.dtype == F64 else 1e-6
     assert torch.allclose(Rd.transpose(-1, -2) @ Rd, torch.eye(3, dtype=F64).expand_as(Rd), atol=tol)
-    assert torch.all(torch.linalg.det(Rd) > 0)
+    assert torch.all(det3(Rd) > 0)
 
 
 @pytest.mark.parametrize(
@@ -54,7 +54,7 @@ def test_rotation_kinds(kind, lo, hi):
 
 
 def test_strategies_reach_the_hard_cases():
-    opts = settings(database=None, max_examples=2000, suppress_health_check=list(HealthCheck))
+    opts = settings(database=None, max_examples=2000, derandomize=True, suppress_health_check=list(HealthCheck))
     find(gst.rotations(), lambda R: bool(angles(R) > math.pi - 1e-6), settings=opts)
     find(gst.rotations(), lambda R: bool(0 < angles(R) < 1e-6), settings=opts)
     find(gst.rotations(), lambda R: torch.equal(R, torch.eye(3, dtype=F64)), settings=opts)

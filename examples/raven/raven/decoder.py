@@ -9,7 +9,8 @@ For every arm ``a`` and action step ``k`` there is one *action token*:
 
 The tokens are ordered time-major (``k * A + a``) and pass through a
 :class:`geotok.nn.GeometricTransformerDecoder`: causal self-attention among the action tokens
-(step ``k`` sees steps ``<= k``), cross-attention to the encoder's scene tokens, feed-forward.
+(token ``k * A + a`` sees every arm's steps before ``k`` and, at step ``k``, the arms up to ``a``;
+with one arm simply the steps ``<= k``), cross-attention to the encoder's scene tokens, feed-forward.
 A final linear map of each token's canonical features gives the velocity (10 numbers per arm
 and step), expressed in ``P_t``'s frame like the actions themselves. Because the inputs are
 relative (invariant) and the tokens are posed at ``P_t``, the velocity is invariant under a

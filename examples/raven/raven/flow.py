@@ -100,7 +100,7 @@ class FlowMatching:
         return self.interpolate(x0, x1, t), t, self.target_velocity(x0, x1)
 
     # -- sampling ---------------------------------------------------------------------------------
-    @torch.no_grad()
+    @torch.inference_mode()
     def sample(
         self,
         velocity: VelocityFn,

@@ -153,7 +153,7 @@ class RavenModel(nn.Module):
     def noise_shape(self, batch_size: int) -> tuple[int, int, int, int]:
         return (batch_size, len(self.robots), self.config.model.horizon, ACTION_DIM)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def sample(
         self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
     ) -> Tensor:
@@ -178,7 +178,7 @@ class RavenModel(nn.Module):
         )
         return self.normalizer.unnormalize_actions(x1)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_absolute(
         self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
     ) -> dict[str, dict[str, Tensor]]:

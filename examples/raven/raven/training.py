@@ -20,6 +20,7 @@ import io
 import math
 import os
 import random
+import shutil
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -397,6 +398,8 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     log = MetricsLog(run_dir) if info.is_main else None
     if info.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
+        for stale in ckpt_root.glob(".step_*") if ckpt_root.is_dir() else []:  # left by a killed run
+            shutil.rmtree(stale, ignore_errors=True)
         atomic_write_bytes(run_dir / "config.json", cfg.to_json().encode())
         if log is not None:
             log.truncate_after(step)
@@ -406,7 +409,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
             return
         deploy = ema.averaged if ema is not None else model
         training_state = {
-            "step": at_step, "epoch": epoch, "epoch_pos": epoch_pos,
+            "step": at_step, "epoch": epoch, "epoch_pos": epoch_pos, "world_size": info.world_size,
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "ema": ema.state_dict() if ema is not None else None, "rng": _rng_state(),
         }
@@ -426,13 +429,18 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
 
         progress = tqdm(total=tc.steps, initial=step, desc=f"train {run_dir.name}", dynamic_ncols=True)
 
-    model.train()
     t_start = time.time()
+    if step == 0 and val_loader is not None and log is not None:  # the untrained model's loss, for reference
+        log.append({"step": 0, "epoch": 0, "lr": scheduler.get_last_lr()[0], "seconds": 0.0,
+                    "val_loss": _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)})
+    model.train()
     running: dict[str, float] = {}
     running_n = 0
     while step < tc.steps:
         sampler.set_epoch(epoch, skip=epoch_pos * per_rank_batch)
-        loader = DataLoader(train_set, sampler=sampler, **loader_kwargs)
+        # its own generator: creating the iterator must not draw from the global RNG (exact resumes)
+        loader_gen = torch.Generator().manual_seed(tc.seed + 1000 * epoch + info.rank)
+        loader = DataLoader(train_set, sampler=sampler, generator=loader_gen, **loader_kwargs)
         for batch in loader:
             losses = net(move_to(batch, device))
             optimizer.zero_grad(set_to_none=True)

@@ -241,8 +241,7 @@ class CameraCalibration:
         where = f"cameras.{self.name}"
         if self.model not in ("pinhole", "fisheye"):
             raise CalibrationError(f"{where}.model: expected 'pinhole' or 'fisheye', got {self.model!r}")
-        size = _image_size(list(self.image_size) if isinstance(self.image_size, tuple) else self.image_size,
-                           f"{where}.image_size")
+        size = _image_size(self.image_size, f"{where}.image_size")
         object.__setattr__(self, "image_size", size)
         object.__setattr__(self, "intrinsics", _intrinsics(self.intrinsics, f"{where}.intrinsics", size))
         dist = np.asarray([] if self.distortion is None else self.distortion, dtype=np.float64).reshape(-1)

@@ -273,7 +273,9 @@ class RobotConfig:
             cfg.calibration = _string(d["calibration"], f"{where}: calibration")
         cfg.robot = _section(RobotArmConfig, d.get("robot"), f"{where}: robot")
         cfg.gripper = _section(GripperConfig, d.get("gripper"), f"{where}: gripper")
-        cams = _check_keys(d.get("cameras"), set(d.get("cameras") or {}), f"{where}: cameras")
+        cams = d.get("cameras") or {}
+        if not isinstance(cams, Mapping):
+            raise ConfigError(f"{where}: cameras: expected a mapping of camera name -> settings, got {cams!r}")
         cfg.cameras = {str(n): _section(CameraConfig, c, f"{where}: cameras.{n}") for n, c in cams.items()}
         safety = _check_keys(d.get("safety"), {f.name for f in fields(SafetyLimits)}, f"{where}: safety")
         try:

@@ -92,6 +92,9 @@ class ControlLoop:
             gripper}}`` (:class:`raven.policy.RavenPolicy`).
         safety: the :class:`~raven.real.safety.SafetyFilter`.
         rate_hz: ticks per second.
+        n_action_steps: the steps of each predicted chunk the policy must execute before predicting again; checked
+            against the policy's own ``n_action_steps`` (build the policy with it, e.g.
+            ``load_policy(path, n_action_steps=8)``); ``None`` skips the check.
         max_steps: stop after this many ticks (``None``: run until interrupted).
         dry_run: run everything but never command the arms (check a new setup first).
         on_step: called with a :class:`StepInfo` after every tick.
@@ -108,6 +111,7 @@ class ControlLoop:
         safety: SafetyFilter,
         *,
         rate_hz: float = 5.0,
+        n_action_steps: int | None = 8,
         max_steps: int | None = None,
         dry_run: bool = False,
         on_step: Callable[[StepInfo], None] | None = None,
@@ -135,6 +139,12 @@ class ControlLoop:
             raise ValueError(f"rate_hz must be a positive number, got {rate_hz!r}")
         if max_steps is not None and (not isinstance(max_steps, int) or max_steps < 0):
             raise ValueError(f"max_steps must be a non-negative int or None, got {max_steps!r}")
+        own = getattr(policy, "n_action_steps", None)
+        if n_action_steps is not None and own is not None and int(own) != int(n_action_steps):
+            raise ValueError(
+                f"n_action_steps: the loop is configured for {n_action_steps} steps per chunk but the policy executes "
+                f"{own}; build the policy with n_action_steps={n_action_steps}"
+            )
         if not isinstance(safety, SafetyFilter):
             raise TypeError(f"safety must be a SafetyFilter, got {type(safety).__name__}")
         self.cameras = dict(cameras)

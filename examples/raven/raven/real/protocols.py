@@ -120,7 +120,11 @@ class ArmCommand:
 
     @classmethod
     def from_action(cls, action: dict[str, Any]) -> ArmCommand:
-        """From one arm's entry of a RAVEN action dict: ``target_pos (3,)``, ``target_quat_wxyz (4,)``, ``gripper (1,)``."""
+        """From one arm's entry of a RAVEN action dict.
+
+        Args:
+            action: ``{"target_pos": (3,), "target_quat_wxyz": (4,), "gripper": (1,)}``, world frame.
+        """
         import torch
 
         for key in ("target_pos", "target_quat_wxyz", "gripper"):

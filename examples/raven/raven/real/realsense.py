@@ -20,7 +20,7 @@ from .calibration import CalibrationError, CameraCalibration, Undistorter
 from .protocols import CameraFrame, ExtrinsicsSource, _ContextManager
 from .streaming import LatestFrameReader
 
-__all__ = ["RealSenseCamera", "import_realsense", "intrinsics_from_realsense"]
+__all__ = ["RealSenseCamera", "connected_serials", "import_realsense", "intrinsics_from_realsense"]
 
 log = logging.getLogger(__name__)
 
@@ -60,6 +60,11 @@ def intrinsics_from_realsense(intr: Any) -> dict[str, Any]:
         f"the RealSense stream uses the distortion model {name!r} with coefficients {coeffs.tolist()}, which has no "
         "OpenCV equivalent here: calibrate the camera and use intrinsics='calibration'"
     )
+
+
+def connected_serials(rs: Any) -> list[str]:
+    """Serial numbers of the RealSense devices connected now."""
+    return [d.get_info(rs.camera_info.serial_number) for d in rs.context().query_devices()]
 
 
 class RealSenseCamera(_ContextManager):
@@ -112,6 +117,14 @@ class RealSenseCamera(_ContextManager):
             return
         rs = import_realsense()
         width, height = self.calibration.image_size
+        if self._pipeline_override is None:
+            serials = connected_serials(rs)
+            if not serials or (self.serial and str(self.serial) not in serials):
+                which = f"serial {self.serial}" if self.serial else "any serial"
+                raise ConnectionError(
+                    f"cannot start the RealSense camera {self.name!r} ({which}) at {width}x{height} RGB8 {self.fps} "
+                    f"fps: connected RealSense devices: {serials or 'none'}"
+                )
         pipeline = self._pipeline_override if self._pipeline_override is not None else rs.pipeline()
         config = rs.config()
         if self.serial:

@@ -19,6 +19,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+import numpy as np
+
 from .control_loop import build_observation, grab_frames
 from .protocols import Arm, ArmCommand, Camera, Teleop
 from .safety import SafetyFilter, SafetyViolation
@@ -133,7 +135,10 @@ class DemoRecorder:
         meta = {**self.metadata, **dict(metadata or {}), "success": False, "source": "teleoperation"}
         name = self.arm.name
         state = self.arm.read_state()
-        target, gripper = state.pose, -1.0
+        # start from where the arm is; keep a real gripper's opening (one normalised value), else open
+        grip_state = np.asarray(state.gripper, dtype=np.float64).reshape(-1)
+        gripper = float(np.clip(grip_state[0], -1.0, 1.0)) if grip_state.shape == (1,) else -1.0
+        target = state.pose
         self._recording = True
         try:
             with self.writer.record_episode(meta) as rec:

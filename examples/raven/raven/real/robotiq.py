@@ -133,7 +133,9 @@ class RobotiqGripper:
                 except (socket.timeout, BlockingIOError):
                     if quiet:
                         break
-                    raise RobotiqError(f"no reply from the gripper to {line.strip()!r} within {self.timeout} s") from None
+                    raise RobotiqError(
+                        f"no reply from the gripper to {line.strip()!r} within {self.timeout} s"
+                    ) from None
                 finally:
                     sock.settimeout(self.timeout)
                 if not chunk:

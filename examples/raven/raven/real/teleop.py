@@ -336,7 +336,9 @@ class LeaderArmTeleop(_ContextManager):
 
     def __init__(self, leader: LeaderArm, leader_base_to_world: Any = None, events: Any = None) -> None:
         if not isinstance(leader, LeaderArm):
-            raise TypeError(f"leader must implement LeaderArm (read_tcp_pose, read_gripper), got {type(leader).__name__}")
+            raise TypeError(
+                f"leader must implement LeaderArm (read_tcp_pose, read_gripper), got {type(leader).__name__}"
+            )
         self.leader = leader
         self.base = pose_to_matrix(pose_from_matrix(np.eye(4) if leader_base_to_world is None else leader_base_to_world,
                                                     name="leader_base_to_world"))

@@ -158,8 +158,12 @@ class UR5Arm(_ContextManager):
                 "control mode, and reachable?"
             ) from exc
         if self.gripper is not None:
-            self.gripper.connect()
-            self.gripper.activate()
+            try:
+                self.gripper.connect()
+                self.gripper.activate()
+            except BaseException:
+                self.close()
+                raise
 
     def close(self) -> None:
         if self.control is None:

@@ -103,8 +103,8 @@ def camera_parameters(sim: Any, camera_names: list[str], height: int, width: int
     """Camera parameters for several cameras, in the layout of the RAVEN observation dict (without ``rgb``).
 
     Returns:
-        ``{name: {"intrinsics": float64 (3, 3), "extrinsics": float64 (4, 4), "model": "pinhole",
-        "distortion": None}}``.
+        A dict per camera name with ``"intrinsics"`` float64 (3, 3), ``"extrinsics"`` float64 (4, 4),
+        ``"model"`` = ``"pinhole"`` and ``"distortion"`` = ``None``.
     """
     return {
         name: {

@@ -360,7 +360,6 @@ class RavenSimEnv:
         missing = set(self.robot_names) - set(action)
         if unknown or missing:
             raise ValueError(f"action must have exactly the keys {self.robot_names}, got {sorted(action)}")
-        sim = self.env.sim
         parts = []
         for arm in self._arms:
             a = action[arm.name]
@@ -372,7 +371,7 @@ class RavenSimEnv:
             if abs(norm - 1.0) > 1e-3:
                 raise ValueError(f"action[{arm.name!r}]['target_quat_wxyz'] must be a unit quaternion, norm {norm:.4f}")
             target_rot = quat_wxyz_to_matrix(quat / norm)
-            grip = _as_vector(a.get("gripper", [-1.0]), 1, f"action[{arm.name!r}]['gripper']")
+            grip = _as_vector(a.get("gripper"), 1, f"action[{arm.name!r}]['gripper']")
             arm_cmd = self._arm_command(arm, target_pos, target_rot)
             part = {arm.arm: arm_cmd}
             if arm.has_gripper:

@@ -69,7 +69,8 @@ class Phase:
         goal: callable ``(expert) -> {arm: (pos, R)}`` giving the goal pose of every arm; evaluated once when the
             phase starts (``track=False``) or at every step (``track=True``).
         gripper: gripper command per arm (``{arm: -1 | +1}``) or one value for all.
-        speed: setpoint speed in m per step (rotation: ``speed * 10`` rad per step).
+        speed: setpoint speed in m per step.
+        turn_speed: setpoint rotation speed in rad per step (default ``speed * 10``).
         pos_tol: position tolerance (m) of the end effector at the goal.
         rot_tol: rotation tolerance (rad).
         min_steps: the phase lasts at least this many steps (gripper closing, settling).
@@ -78,18 +79,22 @@ class Phase:
         check: optional callable ``(expert) -> bool`` evaluated when the phase ends; ``False`` (for example the
             object was not picked up) makes the expert re-plan from the current state, at most
             ``Expert.max_retries`` times.
+        until: optional callable ``(expert) -> bool`` that ends the phase instead of the reach criterion (for
+            closed-loop phases whose goal moves with the scene, ``track=True``).
     """
 
     name: str
     goal: Callable[[Expert], dict[str, Pose]]
     gripper: float | dict[str, float] = OPEN
     speed: float = 0.015
+    turn_speed: float | None = None
     pos_tol: float = 0.01
     rot_tol: float = 0.08
     min_steps: int = 0
     max_steps: int = 80
     track: bool = False
     check: Callable[[Expert], bool] | None = None
+    until: Callable[[Expert], bool] | None = None
 
 
 @dataclass
@@ -284,7 +289,8 @@ class Expert:
             if phase is not None and arm in self._goal:
                 gpos, grot = self._goal[arm]
                 pos = _step_towards(pos, gpos, phase.speed)
-                rot = _slerp_towards(rot, grot, phase.speed * 10.0)
+                turn = phase.speed * 10.0 if phase.turn_speed is None else phase.turn_speed
+                rot = _slerp_towards(rot, grot, turn)
                 self._cmd[arm] = (pos, rot)
             g = self._gripper_value(phase, arm)
             action[arm] = {
@@ -310,6 +316,10 @@ class Expert:
             self._next_phase(phase)
             return
         if self.phase_steps < phase.min_steps:
+            return
+        if phase.until is not None:
+            if phase.until(self):
+                self._next_phase(phase)
             return
         for arm, (gpos, grot) in self._goal.items():
             cpos, crot = self._cmd[arm]
@@ -526,12 +536,39 @@ class NutAssemblySquareExpert(Expert):
             ex.memory["held_offset"] = rot.T @ (p - pos)
             return {}
 
+        low_z = float(env.table_offset[2]) + 0.015
+
+        def held(ex: Expert) -> bool:
+            # the nut is still where the grasp put it; a dropped nut makes the expert start over and pick it up again
+            pos, rot = ex.eef()
+            expected = pos + rot @ ex.memory["held_offset"]
+            return float(np.linalg.norm(ex.body_pose(nut.root_body)[0] - expected)) < 0.03
+
+        def nut_error() -> np.ndarray:
+            return peg_pos[:2] - self.body_pose(nut.root_body)[0][:2]
+
+        def align(ex: Expert) -> dict[str, Pose]:
+            # closed loop on the nut's measured position: the grasp and the arm's tracking are not exact
+            pos, rot = ex.command()
+            return {"robot0": (pos + np.append(0.15 * nut_error(), 0.0), rot)}
+
+        def lower(ex: Expert) -> dict[str, Pose]:
+            pos, rot = ex.command()
+            nut_z = float(ex.body_pose(nut.root_body)[0][2])
+            floor = _held_eef_target(ex, np.array([0.0, 0.0, low_z]), rot)[2]
+            z = max(pos[2] + (low_z - nut_z), floor)
+            return {"robot0": (np.array([*(pos[:2] + 0.15 * nut_error()), z]), rot)}
+
         phases += [
             Phase("measure_body", remember_body, CLOSED, max_steps=1),
-            Phase("over", lambda ex: over(ex, peg_top + 0.04, True), CLOSED, speed=0.015, pos_tol=0.008,
-                  rot_tol=0.04, max_steps=80),
-            Phase("lower", lambda ex: over(ex, float(env.table_offset[2]) + 0.015, False), CLOSED, speed=0.008,
-                  pos_tol=0.01, max_steps=40),
+            # turn slowly while carrying: a fast turn swings the nut out of the grip
+            Phase("over", lambda ex: over(ex, peg_top + 0.04, True), CLOSED, speed=0.015, turn_speed=0.05,
+                  pos_tol=0.008, rot_tol=0.04, max_steps=80, check=held),
+            Phase("align", align, CLOSED, speed=0.004, track=True, min_steps=2, max_steps=30, check=held,
+                  until=lambda ex: float(np.linalg.norm(nut_error())) < 0.002),
+            Phase("lower", lower, CLOSED, speed=0.008, track=True, max_steps=40,
+                  until=lambda ex: float(ex.body_pose(nut.root_body)[0][2]) < low_z + 0.02 or not held(ex),
+                  check=lambda ex: held(ex) or float(ex.body_pose(nut.root_body)[0][2]) < low_z + 0.02),
             Phase("release", _hold, OPEN, min_steps=6, max_steps=6),
             Phase("retreat", _offset("robot0", 0.1), OPEN, speed=0.015, pos_tol=0.02, max_steps=30),
         ]
@@ -550,7 +587,8 @@ class NutAssemblySquareExpert(Expert):
             handle = nut_yaw + delta
             if np.cos(handle) > 0.5 or not (lo <= turned + delta <= hi) or abs(delta) >= np.pi * 0.95:
                 continue
-            cost = abs(delta) + (0.0 if np.cos(handle) < -0.5 else 0.6)
+            # strongly prefer the handle toward the robot (-x): the grip then stays well inside the reach
+            cost = abs(delta) + (0.0 if np.cos(handle) < -0.5 else 2.0)
             if cost < best_cost:
                 best, best_cost = delta, cost
         return float(best)

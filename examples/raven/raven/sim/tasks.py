@@ -1,8 +1,8 @@
 """Per-task defaults for the simulated RAVEN tasks: robosuite name, arms, cameras, step limits.
 
-``horizon`` is the step limit of an episode (collection and evaluation), about twice the length of the scripted
-expert's episodes measured here (``expert_steps``, median over seeded episodes at 20 Hz), so a policy that is slower
-than the expert still has time to finish.
+``horizon`` is the step limit of an episode (collection and evaluation), about twice the longest scripted-expert
+episode measured here (``expert_steps`` is the median over 20 seeded episodes at 20 Hz with a Panda; a UR5e takes
+10-25% longer on Lift and Stack), so a policy slower than the expert still has time to finish.
 """
 
 from __future__ import annotations
@@ -42,11 +42,11 @@ _TWO = ("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand")
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
-        TaskSpec("Lift", "Lift", 1, _SINGLE, horizon=200, expert_steps=80),
-        TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=400, expert_steps=160),
-        TaskSpec("PickPlaceCan", "PickPlaceCan", 1, _SINGLE, horizon=400, expert_steps=160),
-        TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=400, expert_steps=160),
-        TaskSpec("TwoArmLift", "TwoArmLift", 2, _TWO, horizon=300, expert_steps=120),
+        TaskSpec("Lift", "Lift", 1, _SINGLE, horizon=120, expert_steps=41),
+        TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=200, expert_steps=82),
+        TaskSpec("PickPlaceCan", "PickPlaceCan", 1, _SINGLE, horizon=350, expert_steps=166),
+        TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=300, expert_steps=124),
+        TaskSpec("TwoArmLift", "TwoArmLift", 2, _TWO, horizon=150, expert_steps=62),
     )
 }
 

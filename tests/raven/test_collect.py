@@ -1,0 +1,86 @@
+"""collect -> dataset -> SequenceDataset round trip, resumption, and discarding unsuccessful episodes."""
+
+from __future__ import annotations
+
+import os
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from raven.data import EpisodeDataset, SequenceDataset  # noqa: E402
+from raven.sim.collect import collect, existing_seeds  # noqa: E402
+
+H = W = 32
+
+
+@pytest.mark.slow
+def test_collect_with_two_workers_round_trip_and_resume(tmp_path):
+    out = tmp_path / "lift"
+    result = collect("Lift", 2, out, workers=2, height=H, width=W, seed=10, progress=False)
+    assert result.written == 2 and result.total == 2 and not result.failed_seeds
+    assert existing_seeds(out) == {10, 11}
+
+    with EpisodeDataset(out) as ds:
+        assert len(ds) == 2
+        assert ds.task == "Lift"
+        assert set(ds.camera_names) == {"agentview", "robot0_eye_in_hand"}
+        assert ds.camera_models == {"agentview": "pinhole", "robot0_eye_in_hand": "pinhole"}
+        assert ds.robot_names == ["robot0"]
+        for i in range(len(ds)):
+            meta = ds.episode_metadata(i)
+            assert meta["success"] is True and meta["seed"] in (10, 11)
+            assert meta["env_args"]["env_name"] == "Lift" and meta["expert"] == "LiftExpert"
+            ep = ds.load_episode(i)
+            T = ep.num_steps
+            assert T == meta["num_steps"] and 20 < T < 200
+            wrist = ep.cameras["robot0_eye_in_hand"]
+            agent = ep.cameras["agentview"]
+            assert wrist.rgb.shape == (T, H, W, 3) and wrist.rgb.dtype == np.uint8
+            np.testing.assert_allclose(agent.intrinsics[:, :2, 2], (W - 1) / 2)
+            # the wrist camera moves with the arm, agentview does not
+            assert np.ptp(wrist.extrinsics[:, :3, 3], axis=0).max() > 0.05
+            assert np.ptp(agent.extrinsics, axis=0).max() < 1e-9
+            # actions are absolute targets near the achieved poses; the gripper closes during the episode
+            act = ep.actions["robot0"]
+            assert np.linalg.norm(act.target_pos - ep.robots["robot0"].eef_pos, axis=1).max() < 0.1
+            assert set(np.unique(act.gripper)) == {-1.0, 1.0}
+
+    samples = SequenceDataset(out, obs_steps=2, action_steps=16, crop=(28, 28), train=True)
+    assert len(samples) > 0
+    item = samples[len(samples) // 2]
+    cam = item["obs"]["cameras"]["agentview"]
+    assert tuple(cam["rgb"].shape) == (2, 3, 28, 28)
+    assert tuple(cam["intrinsics"].shape) == (2, 3, 3) and tuple(cam["extrinsics"].shape) == (2, 4, 4)
+    assert tuple(item["action"]["robot0"]["target_pos"].shape) == (16, 3)
+    assert tuple(item["action_is_pad"].shape) == (16,)
+
+    # resume: the seeds already there are skipped; asking for one more writes exactly one more
+    again = collect("Lift", 2, out, workers=0, height=H, width=W, seed=10, progress=False)
+    assert again.written == 0 and again.total == 2
+    more = collect("Lift", 3, out, workers=0, height=H, width=W, seed=10, progress=False)
+    assert more.written == 1 and more.total == 3 and more.skipped == 2
+    assert existing_seeds(out) == {10, 11, 12}
+
+
+def test_unsuccessful_episodes_are_discarded(tmp_path):
+    out = tmp_path / "short"
+    # 3 steps are far too few to lift the cube: every episode fails and nothing is written
+    result = collect("Lift", 1, out, workers=0, height=H, width=W, horizon=3, max_attempts=2, progress=False)
+    assert result.written == 0 and result.failed_seeds == [0, 1]
+    assert existing_seeds(out) == set()
+    assert os.listdir(out / "episodes") == []
+
+
+def test_collect_rejects_a_mismatched_dataset(tmp_path):
+    out = tmp_path / "lift"
+    collect("Lift", 1, out, workers=0, height=H, width=W, progress=False)
+    with pytest.raises(ValueError, match="height/width"):
+        collect("Lift", 2, out, workers=0, height=H + 8, width=W, progress=False)
+    with pytest.raises(ValueError, match="cameras"):
+        collect("Lift", 2, out, workers=0, height=H, width=W, cameras=["agentview"], progress=False)
+    with pytest.raises(ValueError, match="episodes"):
+        collect("Lift", 0, out, progress=False)
+    with pytest.raises(ValueError, match="task"):
+        collect("Nope", 1, out, progress=False)

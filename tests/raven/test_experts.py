@@ -1,0 +1,95 @@
+"""Scripted experts: each succeeds in at least 90% of 10 seeded episodes (no rendering).
+
+Measured here (2 shared CPU cores): about 5 s (Lift) to 20 s (NutAssemblySquare, TwoArmLift) per task for 10 episodes.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+pytest.importorskip("robosuite")
+
+from raven.sim.env import make  # noqa: E402
+from raven.sim.experts import EXPERTS, make_expert, run_episode  # noqa: E402
+from raven.sim.tasks import get_task, task_names  # noqa: E402
+
+SEEDS = range(1000, 1010)  # not the seeds the experts were developed on (0-20, 100-120)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize(
+    "task,robots",
+    [
+        ("Lift", "Panda"),
+        ("Stack", "Panda"),
+        ("PickPlaceCan", "Panda"),
+        ("NutAssemblySquare", "Panda"),
+        ("TwoArmLift", "Panda"),
+        ("Lift", "UR5e"),
+    ],
+)
+def test_expert_success_rate(task, robots):
+    env = make(task, robots=robots, render=False)
+    try:
+        results = [run_episode(env, seed) for seed in SEEDS]
+    finally:
+        env.close()
+    successes = [r.success for r in results]
+    failed = [r.seed for r in results if not r.success]
+    assert np.mean(successes) >= 0.9, f"{task}/{robots}: failed seeds {failed}"
+    # episodes end at the first success, well within the task's step limit
+    lengths = [r.steps for r in results if r.success]
+    assert max(lengths) < get_task(task).horizon
+
+
+def test_every_task_has_an_expert():
+    assert set(task_names()) == set(EXPERTS)
+
+
+def test_expert_actions_follow_the_contract_and_are_smooth():
+    env = make("Lift", render=False)
+    try:
+        env.reset(seed=3)
+        expert = make_expert(env, seed=3)
+        expert.reset(seed=3)
+        prev = None
+        for _ in range(30):
+            action = expert.act()
+            a = action["robot0"]
+            assert set(a) == {"target_pos", "target_quat_wxyz", "gripper"}
+            assert a["target_pos"].shape == (3,) and a["target_quat_wxyz"].shape == (4,) and a["gripper"].shape == (1,)
+            assert np.linalg.norm(a["target_quat_wxyz"]) == pytest.approx(1.0) and a["target_quat_wxyz"][0] >= 0
+            assert a["gripper"][0] in (-1.0, 1.0)
+            if prev is not None:  # bounded setpoint speed (<= 0.022 m per step)
+                assert np.linalg.norm(a["target_pos"] - prev) <= 0.0221
+            prev = a["target_pos"]
+            env.step(action)
+    finally:
+        env.close()
+
+
+def test_run_episode_records_steps():
+    env = make("Lift", render=False)
+    try:
+        pairs = []
+        result = run_episode(env, 7, record=True, on_step=lambda o, a: pairs.append((o, a)))
+        assert result.success
+        assert len(result.actions) == result.steps == len(pairs)
+        assert len(result.observations) == result.steps + 1
+        assert pairs[0][0] is result.observations[0]
+        with pytest.raises(TypeError, match="seed"):
+            run_episode(env, 1.5)
+    finally:
+        env.close()
+
+
+def test_make_expert_rejects_other_tasks():
+    with pytest.raises(TypeError, match="env"):
+        make_expert("Lift")
+    env = make("Lift", render=False)
+    try:
+        with pytest.raises(ValueError, match="env"):
+            EXPERTS["Stack"](env)
+    finally:
+        env.close()
