@@ -69,9 +69,22 @@ def main() -> None:
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--threads", type=int, default=2)
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    parser.add_argument(
+        "--translation-scale",
+        type=float,
+        default=0.5,
+        help="std of the token positions (0.5: a tabletop scene in metres)",
+    )
+    parser.add_argument(
+        "--flush-denormal",
+        action="store_true",
+        help="torch.set_flush_denormal(True): avoids slow subnormal floats when attention is very peaked",
+    )
     args = parser.parse_args()
 
     torch.set_num_threads(args.threads)
+    if args.flush_denormal:
+        torch.set_flush_denormal(True)
     torch.manual_seed(0)
     dtype = getattr(torch, args.dtype)
     ft = FeatureType.parse(args.feature_type)
@@ -81,12 +94,15 @@ def main() -> None:
     print(
         f"torch {torch.__version__}, {torch.get_num_threads()} threads, {args.dtype}, B={args.batch}, "
         f"type {ft} (dim {ft.dim}), {args.heads} heads of {gta.head_type} (width {gta.head_type.dim}), "
-        f"point_similarity={args.point_similarity}, forward+backward, median of {args.repeats}"
+        f"point_similarity={args.point_similarity}, translation scale {args.translation_scale}, "
+        f"flush_denormal={args.flush_denormal}, forward+backward, median of {args.repeats}"
     )
-    print(f"{'N':>6} {'plain ms':>10} {'GTA ms':>10} {'ratio':>7} {'plain cpu ms':>13} {'GTA cpu ms':>11} {'cpu ratio':>10}")
+    header = ["N", "plain ms", "GTA ms", "ratio", "plain cpu ms", "GTA cpu ms", "cpu ratio"]
+    widths = [6, 10, 10, 7, 13, 11, 10]
+    print(" ".join(f"{h:>{w}}" for h, w in zip(header, widths)))
     for n in args.sizes:
         x = torch.randn(args.batch, n, ft.dim, dtype=dtype)
-        poses = SE3.random((args.batch, n), translation_scale=2.0, dtype=dtype)
+        poses = SE3.random((args.batch, n), translation_scale=args.translation_scale, dtype=dtype)
         tokens = GeometricTokens(x, poses, ft)
 
         def run_gta() -> None:
@@ -107,10 +123,9 @@ def main() -> None:
             t_gta.append(_time(run_gta))
         mp, mg = (statistics.median(t[0] for t in ts) for ts in (t_plain, t_gta))
         cp, cg = (statistics.median(t[1] for t in ts) for ts in (t_plain, t_gta))
-        print(
-            f"{n:>6} {mp * 1e3:>10.1f} {mg * 1e3:>10.1f} {mg / mp:>7.2f} {cp * 1e3:>13.1f} {cg * 1e3:>11.1f} {cg / cp:>10.2f}",
-            flush=True,
-        )
+        row = [f"{n}", f"{mp * 1e3:.1f}", f"{mg * 1e3:.1f}", f"{mg / mp:.2f}", f"{cp * 1e3:.1f}", f"{cg * 1e3:.1f}"]
+        row.append(f"{cg / cp:.2f}")
+        print(" ".join(f"{v:>{w}}" for v, w in zip(row, widths)), flush=True)
 
 
 if __name__ == "__main__":

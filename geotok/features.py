@@ -380,6 +380,11 @@ class FeatureType:
     def per_head(self, num_heads: int) -> "FeatureType":
         """The type of one head's slice: every multiplicity divided by ``num_heads``.
 
+        A per-head tensor is laid out ``(..., num_heads, per_head(num_heads).dim)``, each head's slice
+        by this type (the convention of :class:`geotok.nn.GTAttention`, whose learned projections
+        produce that layout directly). A tensor laid out by ``self`` is *not* per-head after a plain
+        ``reshape(..., num_heads, -1)``: use :meth:`split_heads` / :meth:`merge_heads`.
+
         Raises:
             ValueError: ``num_heads`` is not a positive int, or a multiplicity is not divisible by it
                 (the message names the field).

@@ -45,7 +45,7 @@ def _pose(extrinsics: Any, dtype: torch.dtype) -> SE3:
         raise TypeError(f"extrinsics must be an SE3, a (4, 4) matrix or None, got {type(extrinsics).__name__}")
     if pose.shape != ():
         raise ValueError(f"extrinsics must be a single pose (shape ()), got shape {tuple(pose.shape)}")
-    return SE3.unchecked(pose.rotation.to(dtype), pose.translation.to(dtype))
+    return SE3.unchecked(pose.rotation.detach().cpu().to(dtype), pose.translation.detach().cpu().to(dtype))
 
 
 def plot_camera(
@@ -81,7 +81,7 @@ def plot_camera(
     if len(camera.batch_shape):
         raise ValueError(f"plot_camera draws one camera; index the batch first (batch_shape {tuple(camera.batch_shape)})")
     dtype = torch.float64
-    cam = camera.to(dtype)
+    cam = camera.detach().to(device="cpu", dtype=dtype)
     pose = _pose(extrinsics, dtype)
     w, h = cam.width - 0.5, cam.height - 0.5
     t = torch.linspace(0.0, 1.0, samples, dtype=dtype)

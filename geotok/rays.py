@@ -219,7 +219,10 @@ def ray_frames(
         ``feature_map.flatten(-2)``), and with ``return_valid`` a boolean tensor of the same shape.
 
     Raises:
-        ValueError: mirrored camera, non-finite or non-rigid extrinsics, bad pixel shapes.
+        ValueError: mirrored camera, non-finite or non-rigid extrinsics, batch shapes that do not
+            broadcast, bad pixel shapes, or both/neither of ``pixels`` and ``feature_size``.
+        TypeError: ``camera`` is not a camera model, ``extrinsics`` neither an ``SE3`` nor a tensor,
+            ``pixels`` not a floating-point tensor.
     """
     if not isinstance(camera, CameraModel):
         raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")

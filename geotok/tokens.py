@@ -316,7 +316,12 @@ class GeometricTokens:
         if len(idx) == nb + 1:
             token_index = idx[-1]
             idx = idx[:-1]
-            if isinstance(token_index, int) or (isinstance(token_index, Tensor) and token_index.ndim == 0):
+            scalar = (
+                token_index.ndim == 0
+                if isinstance(token_index, Tensor)
+                else hasattr(type(token_index), "__index__")  # int, bool, numpy integers
+            )
+            if scalar:
                 raise IndexError("an integer index on the token axis would drop it; use a slice such as i:i+1")
         for i in idx:
             if isinstance(i, Tensor) and i.dtype == torch.bool and i.ndim > 1:

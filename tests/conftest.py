@@ -28,4 +28,10 @@ settings.register_profile("thorough", max_examples=1000, **_common)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 os.environ.setdefault("MUJOCO_GL", "egl")
+
+# one intra-op thread per test process: the suite runs as 2 xdist workers on 2 cores, and
+# oversubscribed torch threads made some equivariance tests ~10x slower here
+import torch  # noqa: E402
+
+torch.set_num_threads(1)
 os.environ.setdefault("PYOPENGL_PLATFORM", "egl")

@@ -12,6 +12,7 @@ from torch import nn
 
 from geotok.cameras import FisheyeCamera, PinholeCamera
 from geotok.groups import SE3
+from geotok.groups.validation import det3
 from geotok.rays import cell_centers, conv_geometry, ray_frames
 from geotok.testing import assert_equivariant, left_multiply_poses
 from geotok.testing.strategies import dtypes, se3_elements
@@ -129,8 +130,7 @@ def cameras(draw, dtype=torch.float64):
     return FisheyeCamera(K, k, width=width, height=height)
 
 
-@pytest.mark.filterwarnings("ignore:`torch.jit.script` is deprecated")  # raised inside torch.func.jacfwd
-@settings(max_examples=80)  # a forward-mode Jacobian per example
+@settings(max_examples=80)  # three backward passes per example
 @given(cameras(), se3_elements(batch_shape=(2,)), st.integers(1, 6), st.integers(1, 6))
 def test_ray_frames_properties(cam, M, Hf, Wf):
     frames, valid = ray_frames(cam, M, feature_size=(Hf, Wf), return_valid=True)
@@ -138,7 +138,7 @@ def test_ray_frames_properties(cam, M, Hf, Wf):
     R, t = frames.rotation, frames.translation
     eye = torch.eye(3, dtype=torch.float64).expand_as(R)
     torch.testing.assert_close(R.transpose(-1, -2) @ R, eye, atol=1e-12, rtol=0)
-    torch.testing.assert_close(torch.linalg.det(R), torch.ones(2, Hf * Wf, dtype=torch.float64), atol=1e-12, rtol=0)
+    torch.testing.assert_close(det3(R), torch.ones(2, Hf * Wf, dtype=torch.float64), atol=1e-12, rtol=0)
     # origin: the camera centre
     torch.testing.assert_close(t, M.translation[:, None].expand_as(t))
     # in the camera frame: z is the unprojected ray through the cell centre
@@ -152,8 +152,13 @@ def test_ray_frames_properties(cam, M, Hf, Wf):
     dv = cam.unproject(px + torch.tensor([0.0, h], dtype=torch.float64))[0] - cam.unproject(px - torch.tensor([0.0, h], dtype=torch.float64))[0]
     assert bool(((R_cam[..., 0] * du).sum(-1) > 0).all())
     assert bool(((R_cam[..., 1] * dv).sum(-1) > 0).all())
-    # x is exactly the normalized, z-orthogonalized derivative d(direction)/du (forward-mode autodiff reference)
-    jac = torch.func.vmap(torch.func.jacfwd(lambda p: cam.unproject(p)[0]))(px)[..., 0]
+    # x is exactly the normalized, z-orthogonalized derivative d(direction)/du (autograd reference: each
+    # pixel's direction depends on that pixel only, so one backward pass per component gives every d d_k / du)
+    px_req = px.clone().requires_grad_(True)
+    d_req = cam.unproject(px_req)[0]
+    jac = torch.stack(
+        [torch.autograd.grad(d_req[:, k].sum(), px_req, retain_graph=True)[0][:, 0] for k in range(3)], dim=-1
+    )
     ref = jac - (jac * d).sum(-1, keepdim=True) * d
     ref = ref / ref.norm(dim=-1, keepdim=True)
     torch.testing.assert_close(R_cam[0, :, :, 0], ref, atol=1e-9, rtol=0)
@@ -177,7 +182,7 @@ def test_fisheye_frames_past_90_degrees():
     assert float(torch.rad2deg(torch.acos(z[:, 2].min()))) > 100  # the corners see behind the camera plane
     R = frames.rotation
     torch.testing.assert_close(R.transpose(-1, -2) @ R, torch.eye(3, dtype=torch.float64).expand_as(R), atol=1e-12, rtol=0)
-    torch.testing.assert_close(torch.linalg.det(R), torch.ones(80, dtype=torch.float64), atol=1e-12, rtol=0)
+    torch.testing.assert_close(det3(R), torch.ones(80, dtype=torch.float64), atol=1e-12, rtol=0)
 
 
 def test_cells_outside_the_fisheye_domain_are_flagged():

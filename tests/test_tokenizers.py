@@ -229,5 +229,9 @@ def test_tutorial_snippets_run():
     code = "\n".join("\n".join(line[3:] for line in b.splitlines()) for b in blocks)
     namespace: dict = {}
     exec(compile(code, "pixels_to_tokens.rst", "exec"), namespace)  # noqa: S102
-    assert namespace["tokens"].features.shape == (4, 22, 64)
+    assert namespace["tokens"].features.shape == (4, 19, 64)
+    # every cell centre of the wrist view lies inside its image (the tokenizer's cell geometry fits it)
+    wrist = namespace["wrist"]
+    centres = namespace["cell_centers"](72, 96, 3, 3, stride=namespace["stride"], offset=namespace["offset"])
+    assert bool(wrist.in_image(centres).all())
     assert namespace["report"].passed

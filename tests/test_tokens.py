@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import math
 
+import numpy as np
 import pytest
 import torch
 from hypothesis import given, settings
@@ -206,6 +207,10 @@ def test_indexing():
     assert torch.equal(t[0, 1, [0, 4]].poses.rotation, t.poses.rotation[0, 1, [0, 4]])
     with pytest.raises(IndexError, match="drop"):
         t[0, 0, 2]
+    for scalar in (np.int64(2), torch.tensor(2), True):  # any integer scalar would drop the token axis
+        with pytest.raises(IndexError, match="drop"):
+            t[0, 0, scalar]
+    assert t[np.int64(1)].batch_shape == (2,)  # on a batch axis an integer scalar is fine
     with pytest.raises(IndexError, match="too many"):
         t[0, 0, 0:1, 0]
     with pytest.raises(IndexError, match="Ellipsis"):

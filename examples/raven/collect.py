@@ -40,6 +40,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--settle-steps", type=int, default=0, help="steps recorded after the first success")
     parser.add_argument("--no-fast-render", action="store_true", help="keep MuJoCo's multisampling (slower)")
     parser.add_argument("--compression", choices=["gzip", "lzf", "none"], default="gzip")
+    parser.add_argument("--viewpoint", action="store_true", help="orbit the agent-view camera at every reset (+-40 yaw, +-20 pitch)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
@@ -66,6 +67,7 @@ def main(argv: list[str] | None = None) -> int:
         fast_render=not args.no_fast_render,
         compression=None if args.compression == "none" else args.compression,
         progress=not args.no_progress,
+        viewpoint=args.viewpoint,
     )
     tried = len(result.outcomes)
     print(

@@ -1,4 +1,5 @@
-"""Train a RAVEN policy on a dataset in the RAVEN episode format.
+"""Train a RAVEN policy (or, with ``--policy diffpo``, the Diffusion Policy baseline) on a dataset in the RAVEN
+episode format.
 
 Usage::
 
@@ -7,7 +8,7 @@ Usage::
     torchrun --nproc_per_node 2 examples/raven/train.py --dataset data/lift --preset paper   # DDP
 
 Overrides are ``--section.field value`` or ``section.field=value`` for any field of
-:mod:`raven.config` (sections ``model``, ``flow``, ``data``, ``train``). The run goes to
+:mod:`raven.config` (sections ``model``, ``flow``, ``data``, ``train``, ``diffpo``). The run goes to
 ``runs/<train.run_name>/`` (default ``<preset>-<dataset name>``): ``config.json``, ``metrics.csv``,
 ``loss.png`` and ``checkpoints/step_XXXXXXXX/`` (``model.safetensors`` + ``config.json`` for
 deployment, plus the training state). Running the same command again resumes from the newest
@@ -36,14 +37,18 @@ def main(argv: list[str] | None = None) -> Path:
     )
     parser.add_argument("--dataset", required=True, help="dataset directory (RAVEN episode format)")
     parser.add_argument("--preset", default="cpu-small", choices=["cpu-small", "paper"])
+    parser.add_argument("--policy", default="raven", choices=["raven", "diffpo"],
+                        help="raven, or the Diffusion Policy baseline (same data, loop, checkpoints and eval)")
     args, overrides = parser.parse_known_args(argv)
 
     # 1. configuration: a preset, the dataset, then the command-line overrides
     cfg = preset(args.preset)
+    cfg.policy = args.policy
     cfg.data.dataset = args.dataset
     apply_overrides(cfg, overrides)
     if not cfg.train.run_name:
-        cfg.train.run_name = f"{cfg.preset}-{Path(args.dataset).resolve().name}"
+        prefix = "" if cfg.policy == "raven" else f"{cfg.policy}-"
+        cfg.train.run_name = f"{prefix}{cfg.preset}-{Path(args.dataset).resolve().name}"
 
     # 2. train (resumes from runs/<name>/checkpoints when present); see raven/training.py
     run_dir = train(cfg)

@@ -196,10 +196,12 @@ class CameraModel:
 
     @property
     def dtype(self) -> torch.dtype:
+        """Floating dtype of the parameters."""
         return self._K.dtype
 
     @property
     def device(self) -> torch.device:
+        """Device of the parameters."""
         return self._K.device
 
     @property
@@ -475,6 +477,7 @@ class CameraModel:
         return self._map(lambda p, trailing: p.to(*args, **kwargs))
 
     def detach(self) -> "CameraModel":
+        """The same camera(s) with parameters detached from the autograd graph."""
         return self._map(lambda p, trailing: p.detach())
 
     def __getitem__(self, index: Any) -> "CameraModel":

@@ -46,6 +46,8 @@ order.) For ``l >= 2`` the matrices are built as polynomials in ``R`` by the rec
 coefficients of ``(l-1) x 1 -> l`` scaled to an isometry. This is the same matrix that e3nn returns,
 but exact to float64 round-off (e3nn's Euler-angle path is accurate to about 1e-7 because its
 generators are float32), free of Euler-angle singularities and with finite gradients everywhere.
+Each step of the recursion is two GEMMs over all rotations at once and one batched
+``(2l-1) x (2l-1)`` matmul; the Kronecker product is never formed.
 """
 
 from __future__ import annotations
@@ -198,6 +200,18 @@ def _cg_isometry(l: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     return _cg_isometry_f64(l).to(dtype=dtype, device=device)
 
 
+@functools.lru_cache(maxsize=64)
+def _cg_isometry_rbd(l: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """:func:`_cg_isometry` rearranged from ``[(c, d), j]`` to ``[d, (c, j)]``, shape ``(3, (2l-1)(2l+1))``."""
+    a, n = 2 * l - 1, 2 * l + 1
+    B = _cg_isometry_f64(l).reshape(a, 3, n).permute(1, 0, 2).reshape(3, a * n)
+    return B.to(dtype=dtype, device=device).contiguous()
+
+
+#: below this many multiply-adds the batched (a x a) product of :func:`wigner_d` is done by broadcasting
+_SMALL_BMM = 1 << 16
+
+
 def wigner_d(l: int, rotation: Tensor) -> Tensor:
     r"""Real Wigner-D matrix of degree ``l`` in e3nn's basis.
 
@@ -223,15 +237,29 @@ def wigner_d(l: int, rotation: Tensor) -> Tensor:
         raise TypeError(f"rotation must be a floating-point tensor, got dtype {rotation.dtype}")
     if l == 0:
         return torch.ones(*rotation.shape[:-2], 1, 1, dtype=rotation.dtype, device=rotation.device)
-    D = rotation
     batch = rotation.shape[:-2]
+    R = rotation.reshape(-1, 3, 3)
+    m = R.shape[0]
+    D = R
     for k in range(2, l + 1):
-        B = _cg_isometry(k, rotation.dtype, rotation.device)  # ((2k-1)*3, 2k+1)
-        a = 2 * k - 1
-        # Kronecker product D^{k-1} (x) R, then D^k = B^T (D^{k-1} (x) R) B
-        K = (D[..., :, None, :, None] * rotation[..., None, :, None, :]).reshape(*batch, 3 * a, 3 * a)
-        D = B.transpose(0, 1) @ K @ B
-    return D
+        a, n = 2 * k - 1, 2 * k + 1
+        B = _cg_isometry_rbd(k, rotation.dtype, rotation.device)  # (3, a n): B[(c, d), j] as [d, (c, j)]
+        # D^k = B^T (D^{k-1} (x) R) B without forming the (..., 3a, 3a) Kronecker product (fewer flops,
+        # no per-token temporaries of that size, a much cheaper backward pass):
+        # T[t, b, c, j] = sum_d R[t, b, d] B[(c, d), j]            one GEMM over all tokens
+        T = (R.reshape(m * 3, 3) @ B).reshape(m, 3, a, n)
+        # Y[t, a', b, j] = sum_c D[t, a', c] T[t, b, c, j]          one batched (a x a) matmul
+        T = T.transpose(1, 2).reshape(m, a, 3 * n)
+        if m * a * a * 3 * n <= _SMALL_BMM:
+            # tiny batches: a broadcast product avoids bmm's thread pool, whose wake-up latency
+            # (milliseconds on a busy CPU) dwarfs the few thousand flops
+            Y = (D.unsqueeze(-1) * T.unsqueeze(-3)).sum(-2)
+        else:
+            Y = torch.bmm(D, T)  # (m, a', (b, j))
+        # D^k[t, i, j] = sum_{a', b} B[(a', b), i] Y[t, a', b, j]   one GEMM over all tokens
+        Y = Y.reshape(m, 3 * a, n).transpose(1, 2).reshape(m * n, 3 * a)
+        D = (Y @ _cg_isometry(k, rotation.dtype, rotation.device)).reshape(m, n, n).transpose(1, 2)
+    return D.reshape(*batch, 2 * l + 1, 2 * l + 1)
 
 
 # ----------------------------------------------------------------------------------------------

@@ -38,6 +38,31 @@ def _as_shape(shape: tuple[Any, ...]) -> tuple[int, ...]:
     return tuple(int(s) for s in shape)
 
 
+def _rotate(R: Tensor, x: Tensor) -> Tensor:
+    """``R @ x`` for rotations ``(*P, 3, 3)`` and vectors ``(*X, 3)`` whose batch shapes broadcast.
+
+    Trailing batch dimensions over which ``R`` is constant (size 1 or absent in ``P``, e.g. one
+    pose for ``N`` points) are merged into a single ``(M, 3) @ (3, 3)`` product instead of
+    broadcasting ``R`` to every point (which materializes ``M`` copies of it and runs ``M`` tiny
+    matrix products, much slower on the CPU).
+    """
+    P, X = tuple(R.shape[:-2]), tuple(x.shape[:-1])
+    n = max(len(P), len(X))
+    Pf = (1,) * (n - len(P)) + P
+    Xf = (1,) * (n - len(X)) + X
+    k = 0
+    while k < n and Pf[n - 1 - k] == 1:
+        k += 1
+    m = 1
+    for s in Xf[n - k :]:
+        m *= s
+    if k == 0 or m <= 1:
+        return (R @ x.unsqueeze(-1)).squeeze(-1)
+    lead_P, lead_X = Pf[: n - k], Xf[: n - k]
+    y = x.reshape(lead_X + (m, 3)) @ R.reshape(lead_P + (3, 3)).transpose(-1, -2)
+    return y.reshape(torch.broadcast_shapes(lead_P, lead_X) + Xf[n - k :] + (3,))
+
+
 def _cross(a: Tensor, b: Tensor) -> Tensor:
     a, b = torch.broadcast_tensors(a, b)
     return torch.linalg.cross(a, b, dim=-1)
@@ -288,8 +313,15 @@ class SE3:
             raise TypeError(f"other must be an SE3, got {type(other).__name__}")
         if other.dtype != self.dtype:
             raise TypeError(f"cannot compose SE3 of dtype {self.dtype} with SE3 of dtype {other.dtype}")
+        try:
+            torch.broadcast_shapes(self.shape, other.shape)
+        except RuntimeError:
+            raise ValueError(
+                f"cannot compose SE3 of batch shape {tuple(self.shape)} with SE3 of batch shape {tuple(other.shape)}: "
+                "the batch shapes do not broadcast (they are aligned on the right, like torch tensors)"
+            ) from None
         R = self.rotation @ other.rotation
-        t = (self.rotation @ other.translation.unsqueeze(-1)).squeeze(-1) + self.translation
+        t = _rotate(self.rotation, other.translation) + self.translation
         return SE3.unchecked(R, t)
 
     def __matmul__(self, other: object) -> SE3:
@@ -307,7 +339,7 @@ class SE3:
     def inverse(self) -> SE3:
         """The inverse transforms ``x -> R^T (x - t)``."""
         Rt = self.rotation.transpose(-1, -2)
-        return SE3.unchecked(Rt, -(Rt @ self.translation.unsqueeze(-1)).squeeze(-1))
+        return SE3.unchecked(Rt, -_rotate(Rt, self.translation))
 
     def relative_to(self, other: SE3) -> SE3:
         """``other.inverse() @ self``: this pose expressed in the frame of ``other``."""
@@ -320,16 +352,48 @@ class SE3:
         check_shape(x, name, (3,))
         if x.dtype != self.dtype:
             raise TypeError(f"{name} must have the SE3's dtype {self.dtype}, got {x.dtype}")
+        try:
+            torch.broadcast_shapes(self.shape, x.shape[:-1])
+        except RuntimeError:
+            raise ValueError(
+                f"{name} of shape {tuple(x.shape)} has batch shape {tuple(x.shape[:-1])}, which does not broadcast "
+                f"with the SE3's batch shape {tuple(self.shape)} (torch broadcasting aligns trailing dimensions; "
+                f"for one pose per leading entry and several {name} each, unsqueeze the pose, e.g. g.unsqueeze(-1))"
+            ) from None
 
     def transform_points(self, points: Tensor) -> Tensor:
-        """``R @ x + t`` for points of shape ``(..., 3)``; batch dims broadcast with :attr:`shape`."""
+        """``R @ x + t`` for points of shape ``(..., 3)``.
+
+        The batch shapes broadcast like torch tensors, *aligned on the right*: an SE3 of shape
+        ``()`` moves every point, one of shape ``(B,)`` with points ``(B, 3)`` moves point ``b`` by
+        pose ``b``. To move ``N`` points per pose, points ``(B, N, 3)``, unsqueeze the pose:
+        ``g.unsqueeze(-1).transform_points(x)`` (shape ``(B, 1)``); ``g.transform_points(x)`` would
+        align ``B`` with ``N`` (an error if they differ, a silent mix-up if they are equal).
+
+        Args:
+            points: shape ``(..., 3)``, the SE3's dtype.
+
+        Returns:
+            Tensor of shape ``broadcast(shape, points.shape[:-1]) + (3,)``.
+
+        Raises:
+            ValueError: if the batch shapes do not broadcast or the last dimension is not 3.
+            TypeError: if the dtype differs from the SE3's.
+        """
         self._check_vectors(points, "points")
-        return (self.rotation @ points.unsqueeze(-1)).squeeze(-1) + self.translation
+        return _rotate(self.rotation, points) + self.translation
 
     def transform_vectors(self, vectors: Tensor) -> Tensor:
-        """``R @ v`` (no translation) for vectors of shape ``(..., 3)``; batch dims broadcast."""
+        """``R @ v`` (no translation) for vectors of shape ``(..., 3)``; broadcasting as in :meth:`transform_points`.
+
+        Args:
+            vectors: shape ``(..., 3)``, the SE3's dtype.
+
+        Returns:
+            Tensor of shape ``broadcast(shape, vectors.shape[:-1]) + (3,)``.
+        """
         self._check_vectors(vectors, "vectors")
-        return (self.rotation @ vectors.unsqueeze(-1)).squeeze(-1)
+        return _rotate(self.rotation, vectors)
 
     def interpolate(self, other: SE3, t: Tensor | float) -> SE3:
         """Slerp of the rotations and linear interpolation of the translations.

@@ -6,7 +6,8 @@ Conventions (see :doc:`/conventions`):
 * Quaternion component order is always in the function name: ``quat_wxyz_*`` is
   ``(w, x, y, z)`` (scalar first, like MuJoCo/robosuite's ``eef_quat_wxyz`` fields here),
   ``quat_xyzw_*`` is ``(x, y, z, w)`` (scalar last, like scipy and ROS).
-  Conversions *to* quaternions return the representative with ``w >= 0``.
+  Conversions *to* quaternions return the representative with ``w >= 0`` (scipy's canonical
+  form: where ``w == 0``, the first non-zero of ``x, y, z`` is positive).
 * A rotation vector (axis-angle) ``w`` is ``so3_log(R)``; its angle ``|w|`` lies in ``[0, pi]``.
 * The 6D representation (Zhou et al. 2019) is the first two *columns* of ``R``,
   ``[R[:, 0], R[:, 1]]``, mapped back to SO(3) by Gram-Schmidt.
@@ -190,8 +191,23 @@ def quat_xyzw_to_wxyz(q: Tensor) -> Tensor:
     return torch.cat([q[..., 3:], q[..., :3]], dim=-1)
 
 
+def _canonical_sign(q: Tensor) -> Tensor:
+    """``+-1`` of shape ``(..., 1)`` making the first non-zero component of ``q`` positive.
+
+    For ``(w, x, y, z)`` this is scipy's canonical form (``as_quat(canonical=True)``): ``w > 0``,
+    or, where ``w == 0`` (angle pi), ``x > 0``, or ``x == 0`` and ``y > 0``, and so on.
+    """
+    nonzero = q != 0
+    first = nonzero.to(torch.uint8).argmax(dim=-1, keepdim=True)  # index of the first True (0 if none)
+    lead = torch.gather(q, -1, first)
+    return torch.where(lead < 0, -torch.ones_like(lead), torch.ones_like(lead))
+
+
 def quat_wxyz_canonical(q: Tensor) -> Tensor:
-    """The representative of ``+-q`` with ``w >= 0`` (``q`` itself where ``w == 0``).
+    """The representative of ``+-q`` with ``w > 0``; where ``w == 0``, the first non-zero of ``x, y, z`` is positive.
+
+    This is scipy's canonical form (``Rotation.as_quat(canonical=True)``) and the one every
+    conversion to quaternions in geotok returns, so the sign is unique even for rotations by pi.
 
     Args:
         q: quaternions ``(w, x, y, z)``, shape ``(..., 4)``.
@@ -200,8 +216,7 @@ def quat_wxyz_canonical(q: Tensor) -> Tensor:
         Tensor of shape ``(..., 4)``.
     """
     _check_vec(q, "q", 4)
-    sign = torch.where(q[..., :1] < 0, -torch.ones_like(q[..., :1]), torch.ones_like(q[..., :1]))
-    return q * sign
+    return q * _canonical_sign(q)
 
 
 def quat_wxyz_multiply(q1: Tensor, q2: Tensor) -> Tensor:
@@ -318,16 +333,18 @@ def _matrix_to_quat_wxyz(R: Tensor) -> Tensor:
     cand = cand / (2 * two_abs.clamp_min(0.1)).unsqueeze(-1)
     idx = four_sq.argmax(dim=-1, keepdim=True)  # (..., 1)
     q = torch.gather(cand, -2, idx.unsqueeze(-1).expand(idx.shape[:-1] + (1, 4))).squeeze(-2)
-    sign = torch.where(q[..., :1] < 0, -torch.ones_like(q[..., :1]), torch.ones_like(q[..., :1]))
-    q = q * sign
+    q = q * _canonical_sign(q)
     return q / torch.linalg.vector_norm(q, dim=-1, keepdim=True)
 
 
 def matrix_to_quat_wxyz(R: Tensor) -> Tensor:
     """Unit quaternions ``(w, x, y, z)`` with ``w >= 0`` from rotation matrices.
 
-    Uses Shepperd's largest-diagonal branch, accurate for every angle including pi. For an
-    angle of exactly pi (``w = 0``) the representative is the one whose largest component is positive.
+    Uses Shepperd's largest-diagonal branch, accurate for every angle including pi. The sign is
+    that of :func:`quat_wxyz_canonical` (scipy's canonical form): for an angle of exactly pi
+    (``w = 0``) the first non-zero of ``x, y, z`` is positive. Near pi the sign of ``w`` decides,
+    so the quaternion (like any continuous-looking parametrization) jumps between ``q`` and
+    ``-q`` there: compare quaternions up to sign, or compare rotations.
 
     Args:
         R: rotation matrices, shape ``(..., 3, 3)``.
@@ -340,7 +357,7 @@ def matrix_to_quat_wxyz(R: Tensor) -> Tensor:
 
 
 def matrix_to_quat_xyzw(R: Tensor) -> Tensor:
-    """Unit quaternions ``(x, y, z, w)`` with ``w >= 0`` from rotation matrices.
+    """Unit quaternions ``(x, y, z, w)`` with ``w >= 0`` from rotation matrices (sign as in :func:`matrix_to_quat_wxyz`).
 
     Args:
         R: rotation matrices, shape ``(..., 3, 3)``.
@@ -463,9 +480,16 @@ def so3_log(R: Tensor) -> Tensor:
     """Logarithm map: rotation vectors (angle in ``[0, pi]``) from rotation matrices.
 
     Computed through the quaternion of ``R`` (Shepperd's method) and
-    ``2 atan2(|v|, w) v / |v|``, which is accurate at every angle including pi (where the
-    axis sign is the one of the largest quaternion component) and has finite gradients at the
-    identity (Taylor series).
+    ``2 atan2(|v|, w) v / |v|``, which is accurate at every angle including pi and has finite
+    gradients at the identity (Taylor series). At exactly pi, ``w`` and ``-w`` are the same
+    rotation; the one returned has its first non-zero component positive (as scipy's
+    ``as_rotvec``).
+
+    Accuracy: in float64 ``so3_exp(so3_log(R))`` reproduces ``R`` to about ``1e-15`` and
+    ``so3_log(so3_exp(w)) = w`` to about ``1e-15`` for every angle below pi (measured down to
+    ``pi - 1e-9``). In float32 both hold to about ``1e-6`` (absolute) at every angle; an angle
+    within about ``1e-7`` of pi is not distinguishable from pi in float32 (``float32(pi)`` itself is
+    ``9e-8`` above pi), so there the axis may come back with either sign.
 
     Args:
         R: rotation matrices, shape ``(..., 3, 3)``.
@@ -720,7 +744,7 @@ def random_quat_wxyz(
     dtype: torch.dtype | None = None,
     device: torch.device | str | None = None,
 ) -> Tensor:
-    """Haar-uniform random unit quaternions ``(w, x, y, z)`` with ``w >= 0`` (normalized Gaussians).
+    """Haar-uniform random unit quaternions ``(w, x, y, z)`` in canonical form (``w >= 0``; normalized Gaussians).
 
     Args:
         shape: batch shape.

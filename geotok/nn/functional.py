@@ -29,7 +29,6 @@ is built here.
 
 from __future__ import annotations
 
-import functools
 import math
 from typing import Protocol
 
@@ -246,10 +245,8 @@ def fold_query(
     if point_similarity == "distance" and head_type.points:
         a, b = _point_slice(head_type)
         gamma = _gamma(distance_scale, heads, q_global)[:, None]  # (H, 1)
-        q_global = torch.cat(
-            [q_global[..., :a], q_global[..., a:b] * (2.0 * gamma), q_global[..., b:], (-gamma).expand(*q_global.shape[:-1], 1)],
-            dim=-1,
-        )
+        extra = (-gamma).expand(*q_global.shape[:-1], 1)
+        q_global = torch.cat([q_global[..., :a], q_global[..., a:b] * (2.0 * gamma), q_global[..., b:], extra], dim=-1)
     return pad_last(q_global, _round8(q_global.shape[-1]) if width is None else width)
 
 
@@ -483,34 +480,13 @@ def _kinds(head_type: HeadTypeLike) -> list[tuple[str, int, int, int]]:
         out.append(("p", off, head_type.points, 3))
     off += 3 * head_type.points
     for l, m in head_type.irreps:
-        if m:
-            out.append((f"l{int(l)}", off, m, 2 * int(l) + 1))
+        if m:  # degree 0 is invariant like the scalars
+            out.append(("s" if int(l) == 0 else f"l{int(l)}", off, m, 2 * int(l) + 1))
         off += m * (2 * int(l) + 1)
     return out
 
 
-@functools.lru_cache(maxsize=256)
-def _kind_major_index(kinds: tuple[tuple[str, int, int, int], ...], heads: int, dh: int, copies: int) -> Tensor:
-    """Row order that turns ``copies`` stacked per-head blocks ``(copies, H, dh)`` kind-major.
-
-    The result lists, for each kind, the rows of that kind for every copy and head:
-    ``[kind 0: (copies, H, w_0) | kind 1: (copies, H, w_1) | ...]``.
-    """
-    rows: list[int] = []
-    for _, off, count, comp in kinds:
-        w = count * comp
-        for c in range(copies):
-            for h in range(heads):
-                base = (c * heads + h) * dh + off
-                rows.extend(range(base, base + w))
-    return torch.tensor(rows, dtype=torch.long)
-
-
-def _index(kinds: list[tuple[str, int, int, int]], heads: int, dh: int, copies: int, device: torch.device) -> Tensor:
-    return _kind_major_index(tuple(kinds), heads, dh, copies).to(device)
-
-
-def _act(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor], comp: int) -> Tensor:
+def _act(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor]) -> Tensor:
     """rho(g) on one kind's channels ``(M, rows, comp)`` -> same shape (row-vector form)."""
     if kind == "s":
         return x
@@ -623,7 +599,9 @@ def gta_multi_head_attention(
     fq = rq.reshape(b * nq, 3, 3), tq.reshape(b * nq, 3)
     fk = rk.reshape(b * nk, 3, 3), tk.reshape(b * nk, 3)
     wq = {l: d.reshape(b * nq, 2 * l + 1, 2 * l + 1) for l, d in _irreps_wigner(rq, head_type).items()}
-    wk = wq if self_attn else {l: d.reshape(b * nk, 2 * l + 1, 2 * l + 1) for l, d in _irreps_wigner(rk, head_type).items()}
+    wk = wq
+    if not self_attn:
+        wk = {l: d.reshape(b * nk, 2 * l + 1, 2 * l + 1) for l, d in _irreps_wigner(rk, head_type).items()}
 
     width = folded_width(head_type, point_similarity)
     gamma = _gamma(distance_scale, heads, xq)
@@ -638,19 +616,22 @@ def gta_multi_head_attention(
         Returns one tensor ``(M, copies, H, w)`` per kind.
         """
         copies = len(weights)
-        idx = _index(kinds, heads, dh, copies, x.device)
-        w_all = (weights[0] if copies == 1 else torch.cat(weights)).index_select(0, idx)
+        cin = weights[0].shape[-1]
+        # kind-major rows by split + cat (their gradients are a cat and views: no scatter, no zero-fill)
+        w4 = (weights[0][None] if copies == 1 else torch.stack(weights)).view(copies, heads, dh, cin)
+        w_all = torch.cat([blk.reshape(-1, cin) for blk in w4.split(sizes, dim=2)])
         b_all = None
         if biases[0] is not None:
-            b_all = (biases[0] if copies == 1 else torch.cat(biases)).index_select(0, idx)
+            b3 = (biases[0][None] if copies == 1 else torch.stack(biases))  # type: ignore[arg-type]
+            b3 = b3.view(copies, heads, dh)
+            b_all = torch.cat([blk.reshape(-1) for blk in b3.split(sizes, dim=2)])
         y = F.linear(x.reshape(-1, x.shape[-1]), w_all, b_all)  # (M, copies * H * dh), kind-major
         m = y.shape[0]
-        out, start = [], 0
-        for (kind, _, count, comp), w in zip(kinds, sizes):
-            block = y[:, start : start + copies * heads * w]
-            start += copies * heads * w
+        out = []
+        # split (not slice): autograd joins the gradients with one cat instead of zero-filled copies
+        for (kind, _, count, comp), w, block in zip(kinds, sizes, y.split([copies * heads * w for w in sizes], dim=1)):
             if kind != "s":
-                block = _act(kind, block.reshape(m, copies * heads * count, comp), *frames, wig, comp)
+                block = _act(kind, block.reshape(m, copies * heads * count, comp), *frames, wig)
             out.append(block.reshape(m, copies, heads, w))
         return out
 
@@ -674,11 +655,11 @@ def gta_multi_head_attention(
             factor = torch.stack([2.0 * gamma, ones, ones])[:, :, None]  # (3, H, 1): 2 gamma on q's points
             pts = parts[p_kind] * factor
             parts[p_kind] = pts
-            k_sq = pts[:, 1].square().sum(dim=-1, keepdim=True)  # (M, H, 1): sum_c |P_c|^2
+            k_sq = pts.select(1, 1).square().sum(dim=-1, keepdim=True)  # (M, H, 1): sum_c |P_c|^2
             m = pts.shape[0]
             extra = torch.stack([neg_gamma.expand(m, heads, 1), k_sq, zero.expand(m, heads, 1)], dim=1)
         buf = fold(parts, extra)
-        qf, kf, vf = (buf[:, i].view(b, nq, heads, width).transpose(1, 2) for i in range(3))
+        qf, kf, vf = (t.view(b, nq, heads, width).transpose(1, 2) for t in buf.unbind(dim=1))
     else:
         q_parts = project(xq, [q_weight], [q_bias], fq, wq)
         kv_parts = project(xk, [k_weight, v_weight], [k_bias, v_bias], fk, wk)
@@ -689,10 +670,8 @@ def gta_multi_head_attention(
             q_extra = neg_gamma.expand(b * nq, 1, heads, 1)
             k_sq = kv_parts[p_kind][:, 0].square().sum(dim=-1, keepdim=True)
             kv_extra = torch.stack([k_sq, zero.expand(b * nk, heads, 1)], dim=1)
-        qf = fold(q_parts, q_extra)[:, 0].view(b, nq, heads, width).transpose(1, 2)
-        kv = fold(kv_parts, kv_extra)
-        kf = kv[:, 0].view(b, nk, heads, width).transpose(1, 2)
-        vf = kv[:, 1].view(b, nk, heads, width).transpose(1, 2)
+        qf = fold(q_parts, q_extra).view(b, nq, heads, width).transpose(1, 2)
+        kf, vf = (t.view(b, nk, heads, width).transpose(1, 2) for t in fold(kv_parts, kv_extra).unbind(dim=1))
 
     attn_mask, is_causal = attention_mask(key_mask, causal, nq, nk)
     o = F.scaled_dot_product_attention(
@@ -701,16 +680,13 @@ def gta_multi_head_attention(
     o = o.transpose(1, 2).reshape(b * nq, heads, width)
 
     local: list[Tensor] = []
-    for (kind, off, count, comp), w in zip(kinds, sizes):
-        ok = o[..., off : off + w]
-        if kind == "s":
-            local.append(ok.reshape(b * nq, heads * w))
-        else:
-            ok = _act_inverse(kind, ok.reshape(b * nq, heads * count, comp), *fq, wq)
-            local.append(ok.reshape(b * nq, heads * w))
-    o_local = local[0] if len(local) == 1 else torch.cat(local, dim=-1)  # (M, H * dh), kind-major
-    cols = out_weight.index_select(1, _index(kinds, heads, dh, 1, out_weight.device))
-    out = F.linear(o_local, cols, out_bias).view(b, nq, -1)
+    o_parts = o.split(sizes + ([width - dh] if width > dh else []), dim=-1)
+    for (kind, _, count, comp), w, ok in zip(kinds, sizes, o_parts):
+        if kind != "s":
+            ok = _act_inverse(kind, ok.reshape(b * nq, heads * count, comp), *fq, wq).view(b * nq, heads, w)
+        local.append(ok)
+    o_local = local[0] if len(local) == 1 else torch.cat(local, dim=-1)  # (M, H, dh): per-head layout again
+    out = F.linear(o_local.reshape(b, nq, heads * dh), out_weight, out_bias)
     rows = visible_rows(key_mask, causal, nq)
     if query_mask is not None:
         rows = query_mask if rows is None else rows & query_mask

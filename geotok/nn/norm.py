@@ -74,7 +74,8 @@ class GeometricLayerNorm(nn.Module):
         ft = self.feature_type
         parts: list[Tensor] = []
         if ft.scalars:
-            parts.append(F.layer_norm(x[..., : ft.scalars], (ft.scalars,), self.scalar_weight, self.scalar_bias, self.eps))
+            scalars = x[..., : ft.scalars]
+            parts.append(F.layer_norm(scalars, (ft.scalars,), self.scalar_weight, self.scalar_bias, self.eps))
         for idx, (start, m, w) in enumerate(self._groups):
             block = x[..., start : start + m * w].unflatten(-1, (m, w))
             rms = (block.square().sum(dim=-1).mean(dim=-1, keepdim=True) + self.eps).rsqrt()  # (..., 1)

@@ -15,6 +15,7 @@ import importlib
 from typing import Any
 
 from geotok.testing.equivariance import (
+    DEFAULT_SAMPLE_KINDS,
     EquivarianceReport,
     GroupAction,
     LeafError,
@@ -32,6 +33,7 @@ from geotok.testing.equivariance import (
 from geotok.testing.tolerances import TOLERANCES, Tolerance, default_tolerance
 
 __all__ = [
+    "DEFAULT_SAMPLE_KINDS",
     "EquivarianceReport",
     "GroupAction",
     "LeafError",

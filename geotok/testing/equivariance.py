@@ -38,6 +38,7 @@ from geotok.groups.se3 import SE3
 from geotok.testing.tolerances import Tolerance, default_tolerance
 
 __all__ = [
+    "DEFAULT_SAMPLE_KINDS",
     "GroupAction",
     "invariant",
     "rotate_vectors",
@@ -501,17 +502,38 @@ def _describe_g(g: Any) -> str:
 # ----------------------------------------------------------------------------------------------
 
 
+#: rotation kinds of the default draws of :func:`assert_equivariant`, cycled through sample by sample
+DEFAULT_SAMPLE_KINDS = ("haar", "near_pi", "near_identity")
+
+
+def _default_element(kind: str, shape: tuple[int, ...], gen: torch.Generator, translation_scale: float) -> SE3:
+    """One float64 SE3 of batch shape ``shape``: Haar, or an angle within ``1e-9 .. 1e-3`` of pi or of 0."""
+    from geotok.groups.so3 import random_rotation, so3_exp
+
+    f64 = torch.float64
+    if kind == "haar":
+        R = random_rotation(shape, generator=gen, dtype=f64)
+    else:
+        axis = torch.randn(shape + (3,), generator=gen, dtype=f64)
+        axis = axis / torch.linalg.vector_norm(axis, dim=-1, keepdim=True).clamp_min(1e-12)
+        u = torch.rand(shape, generator=gen, dtype=f64)
+        delta = torch.exp(math.log(1e-9) + u * (math.log(1e-3) - math.log(1e-9)))  # log-uniform
+        angle = math.pi - delta if kind == "near_pi" else delta
+        R = so3_exp(axis * angle.unsqueeze(-1))
+    t = torch.randn(shape + (3,), generator=gen, dtype=f64) * translation_scale
+    return SE3.unchecked(R, t)
+
+
 def _group_samples(
     g: Any, n_samples: int, seed: int, g_shape: Sequence[int], translation_scale: float
 ) -> list[Any]:
     if g is None:
-        if n_samples < 1:
-            raise ValueError(f"n_samples must be >= 1, got {n_samples}")
+        if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
+            raise ValueError(f"n_samples must be an int >= 1, got {n_samples!r}")
         gen = torch.Generator().manual_seed(int(seed))
-        return [
-            SE3.random(tuple(g_shape), generator=gen, translation_scale=translation_scale, dtype=torch.float64)
-            for _ in range(n_samples)
-        ]
+        shape = tuple(int(s) for s in g_shape)
+        kinds = DEFAULT_SAMPLE_KINDS
+        return [_default_element(kinds[i % len(kinds)], shape, gen, translation_scale) for i in range(n_samples)]
     if isinstance(g, (SE3, Tensor)):
         return [g]
     if isinstance(g, (list, tuple)) and len(g) > 0 and all(isinstance(x, (SE3, Tensor)) for x in g):
@@ -594,6 +616,9 @@ def assert_equivariant(
     translation; GeometricTokens as mask, then features and poses of the valid tokens; tuples,
     lists and dicts recursively) with ``max |f(g.x) - g.f(x)| <= atol + rtol * max |g.f(x)|``.
 
+    ``fn`` must be deterministic: put modules in ``eval()`` mode (dropout) or fix the random
+    state inside ``fn``, since ``f(x)`` and ``f(g.x)`` come from separate calls.
+
     Args:
         fn: the function or module under test; called as ``fn(*inputs)``.
         inputs: the positional arguments of ``fn`` as a tuple (any other object is one argument).
@@ -603,11 +628,17 @@ def assert_equivariant(
             tuple/list/dict output.
         g: the group element(s): an :class:`~geotok.groups.SE3` (its batch dims align with the
             leading dims of the inputs), a list of them, or ``None`` to draw ``n_samples``
-            random elements of batch shape ``g_shape`` from a generator seeded with ``seed``.
+            elements of batch shape ``g_shape`` from a generator seeded with ``seed``. The draws
+            cycle through :data:`DEFAULT_SAMPLE_KINDS`: a Haar-random rotation, a rotation by an
+            angle within ``1e-9 .. 1e-3`` of pi, one within ``1e-9 .. 1e-3`` of the identity
+            (log-uniform, random axes), then again; translations are Gaussian with standard
+            deviation ``translation_scale``. In property tests, prefer drawing ``g`` with
+            :func:`geotok.testing.strategies.se3_elements`, which also covers exactly pi and
+            translations up to ``1e3``.
         atol: absolute tolerance; default by the output leaf's dtype
             (:func:`~geotok.testing.tolerances.default_tolerance`).
         rtol: tolerance relative to the output leaf's scale ``max |g.f(x)|``; default by dtype.
-        n_samples: how many elements to draw when ``g`` is ``None``.
+        n_samples: how many elements to draw when ``g`` is ``None`` (default 3: one of each kind).
         seed: seed of the draws when ``g`` is ``None``.
         g_shape: batch shape of the drawn elements (default ``()``: one global transform).
         translation_scale: standard deviation of the drawn translations.

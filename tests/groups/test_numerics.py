@@ -146,3 +146,27 @@ def test_log_accuracy_near_pi_and_identity(delta):
     for angle, atol in [(math.pi - delta, 1e-9), (delta, 1e-20)]:
         w = axis * angle
         assert (so3.so3_log(so3.so3_exp(w)) - w).abs().max() < max(atol, 1e-15 * angle * 10)
+
+
+@pytest.mark.parametrize("delta", [0.0, 1e-8, 1e-7, 1e-6, 1e-4, 1e-2])
+def test_float32_accuracy_near_pi(delta):
+    """The documented float32 accuracy (so3_log's docstring): about 1e-6 absolute at every angle; within
+    ~1e-7 of pi (float32 cannot tell the angle from pi) the axis may come back with either sign."""
+    gen = torch.Generator().manual_seed(5)
+    axis = torch.nn.functional.normalize(torch.randn(512, 3, generator=gen, dtype=F64), dim=-1)
+    w = (axis * (math.pi - delta)).float()
+    R = so3.so3_exp(w)
+    assert R.dtype == torch.float32
+    torch.testing.assert_close(R.double(), so3.so3_exp(w.double()), atol=1e-6, rtol=0)
+    w2 = so3.so3_log(R)
+    err = (w2 - w).double().norm(dim=-1)
+    if delta < 1e-6:
+        err = torch.minimum(err, (w2 + w).double().norm(dim=-1))
+    assert float(err.max()) < 2e-6
+    torch.testing.assert_close(so3.so3_exp(w2).double(), R.double(), atol=2e-6, rtol=0)
+    # SE(3): translations of 100 keep ~1e-6 relative accuracy
+    t = (torch.randn(512, 3, generator=gen, dtype=F64) * 100).float()
+    g = SE3.unchecked(R, t)
+    back = SE3.exp(g.log())
+    torch.testing.assert_close(back.rotation.double(), R.double(), atol=2e-6, rtol=0)
+    assert float((back.translation - t).abs().max()) < 2e-6 * float(t.abs().max())

@@ -213,6 +213,62 @@ def test_broadcasting():
         SE3(torch.eye(3, dtype=F64).expand(2, 3, 3), torch.zeros(3, 3, dtype=F64))
 
 
+@st.composite
+def broadcast_pair(draw):
+    """Two batch shapes that broadcast (right-aligned), and their broadcast shape."""
+    out = draw(gst.batch_shapes(max_dims=3, max_side=3))
+
+    def sub():
+        drop = draw(st.integers(0, len(out)))
+        return tuple(1 if draw(st.booleans()) else s for s in out[drop:])
+
+    a, b = sub(), sub()
+    return a, b, torch.broadcast_shapes(a, b)
+
+
+@given(broadcast_pair(), st.integers(0, 2**31 - 1))
+def test_transform_broadcasting_matches_reference(shapes, seed):
+    """Every right-aligned broadcast of pose and point shapes, including the merged fast path."""
+    pose_shape, point_shape, out = shapes
+    gen = torch.Generator().manual_seed(seed)
+    g = SE3.random(pose_shape, generator=gen, dtype=F64)
+    h = SE3.random(point_shape, generator=gen, dtype=F64)
+    x = torch.randn(point_shape + (3,), generator=gen, dtype=F64)
+    R, t = g.rotation.expand(out + (3, 3)), g.translation.expand(out + (3,))
+    ref = torch.einsum("...ij,...j->...i", R, x.expand(out + (3,)))
+    torch.testing.assert_close(g.transform_vectors(x), ref, atol=1e-14, rtol=0)
+    torch.testing.assert_close(g.transform_points(x), ref + t, atol=1e-14, rtol=0)
+    gh = g @ h
+    assert gh.shape == out
+    torch.testing.assert_close(gh.translation, torch.einsum("...ij,...j->...i", R, h.translation.expand(out + (3,))) + t,
+                               atol=1e-14, rtol=0)
+    torch.testing.assert_close(g.inverse().transform_points(g.transform_points(x)), x.expand(out + (3,)), atol=1e-13, rtol=0)
+
+
+def test_one_pose_for_many_points():
+    """Pose (B,) with points (B, N, 3): broadcasting is right-aligned, so unsqueeze the pose."""
+    gen = torch.Generator().manual_seed(4)
+    g = SE3.random((2,), generator=gen, dtype=F64)
+    x = torch.randn(2, 5, 3, generator=gen, dtype=F64)
+    y = g.unsqueeze(-1).transform_points(x)
+    assert y.shape == (2, 5, 3)
+    for b in range(2):
+        torch.testing.assert_close(y[b], g[b].transform_points(x[b]))
+    with pytest.raises(ValueError, match=r"points of shape \(2, 5, 3\).*does not broadcast.*g\.unsqueeze\(-1\)"):
+        g.transform_points(x)
+    with pytest.raises(ValueError, match="vectors of shape"):
+        g.transform_vectors(x)
+    with pytest.raises(ValueError, match=r"cannot compose SE3 of batch shape \(2,\) with SE3 of batch shape \(5,\)"):
+        g @ SE3.identity((5,), dtype=F64)
+    # gradients through the merged path
+    R = g.rotation.clone().requires_grad_(True)
+    xx = x.clone().requires_grad_(True)
+    assert torch.autograd.gradcheck(lambda R, x: SE3.unchecked(R, torch.zeros(3, dtype=F64)).transform_points(x),
+                                    (R[0].detach().requires_grad_(True), xx))
+    SE3.unchecked(R, g.translation).unsqueeze(-1).transform_points(xx).sum().backward()
+    assert torch.isfinite(R.grad).all() and torch.isfinite(xx.grad).all()
+
+
 def test_indexing_and_shapes():
     g = SE3.random((2, 3, 4), generator=torch.Generator().manual_seed(1), dtype=F64)
     assert g.shape == (2, 3, 4) and g.ndim == 3 and len(g) == 2 and g.numel() == 24

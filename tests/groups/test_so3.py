@@ -76,9 +76,13 @@ def test_quat_wxyz_matrix_round_trip(q):
     # equal to q up to the sign (w >= 0 picks the sign unless w == 0)
     err = torch.minimum((q2 - q).abs().amax(-1), (q2 + q).abs().amax(-1))
     assert torch.all(err < 1e-14)
+    # and it is the canonical representative, also at angle pi (w == 0: first non-zero of x, y, z positive)
     canon = so3.quat_wxyz_canonical(q)
-    clear = canon[..., 0] > 1e-12
-    assert torch.allclose(q2[clear], canon[clear], atol=1e-14)
+    assert torch.all(canon[..., 0] >= 0)
+    decided = (canon[..., 0] > 1e-12) | (q[..., 0] == 0)
+    assert torch.allclose(q2[decided], canon[decided], atol=1e-14)
+    first = (canon != 0).to(torch.uint8).argmax(-1, keepdim=True)
+    assert torch.all(torch.gather(canon, -1, first) > 0)
 
 
 @given(gst.unit_quaternions(order="xyzw", batch_shape=(3,)))
@@ -99,8 +103,10 @@ def test_quat_xyzw_matches_scipy(q):
     np.testing.assert_allclose(ours, ref, atol=1e-14)
     back = so3.matrix_to_quat_xyzw(torch.from_numpy(ref)).numpy()
     ref_q = Rotation.from_matrix(ref).as_quat(canonical=True)
-    ambiguous = np.abs(ref_q[:, 3]) < 1e-12  # angle pi: both signs have w = 0
-    np.testing.assert_allclose(back[~ambiguous], ref_q[~ambiguous], atol=1e-14)
+    # the same canonical sign as scipy, also at angle pi; only where w is rounding noise (|w| ~ 1e-17)
+    # may the two computations disagree about its sign
+    noise = (np.abs(ref_q[:, 3]) < 1e-12) & (ref_q[:, 3] != 0)
+    np.testing.assert_allclose(back[~noise], ref_q[~noise], atol=1e-14)
     np.testing.assert_allclose(np.minimum(np.abs(back - ref_q), np.abs(back + ref_q)).max(-1), 0, atol=1e-14)
 
 
@@ -132,9 +138,20 @@ def test_quaternion_conventions_explicit():
     assert torch.allclose(so3.matrix_to_quat_wxyz(Rz), torch.tensor([c, 0, 0, c], dtype=F64), atol=1e-15)
     # w < 0 input maps to the same rotation; outputs are canonical (w >= 0)
     assert torch.allclose(so3.quat_wxyz_to_matrix(torch.tensor([-c, 0, 0, -c], dtype=F64)), Rz, atol=1e-15)
-    # exactly pi: w = 0 and the largest component positive
+    # exactly pi: w = 0 and the first non-zero of (x, y, z) positive, as scipy's canonical form
     q = so3.matrix_to_quat_wxyz(torch.diag(torch.tensor([-1.0, 1.0, -1.0], dtype=F64)))
     assert torch.equal(q, torch.tensor([0.0, 0.0, 1.0, 0.0], dtype=F64))
+    pi_quats = torch.tensor([[0.0, -1.0, 0.0, 0.0], [0.0, 0.0, -0.6, 0.8], [0.0, 0.6, -0.8, 0.0], [-0.0, -0.0, 0.0, -1.0]],
+                            dtype=F64)
+    expected = torch.tensor([[0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 0.6, -0.8], [0.0, 0.6, -0.8, 0.0], [0.0, 0.0, 0.0, 1.0]],
+                            dtype=F64)
+    assert torch.equal(so3.quat_wxyz_canonical(pi_quats), expected)
+    R_pi = so3.quat_wxyz_to_matrix(pi_quats)
+    torch.testing.assert_close(so3.matrix_to_quat_wxyz(R_pi), expected, atol=1e-15, rtol=0)
+    ref = Rotation.from_matrix(R_pi.numpy()).as_quat(canonical=True)
+    np.testing.assert_allclose(so3.matrix_to_quat_xyzw(R_pi).numpy(), ref, atol=1e-15)
+    # the rotation vector at pi: first non-zero component positive, like scipy's as_rotvec
+    np.testing.assert_allclose(so3.so3_log(R_pi).numpy(), Rotation.from_matrix(R_pi.numpy()).as_rotvec(), atol=1e-15)
 
 
 # ------------------------------------------------------------------------------------------------
@@ -341,6 +358,25 @@ def test_project_to_so3(R, noise):
     assert_rotation(so3.project_to_so3(-R))
 
 
+def test_project_to_so3_on_reflections():
+    """det M < 0: the closest rotation flips the smallest singular direction (U diag(1, 1, -1) V^T)."""
+    gen = torch.Generator().manual_seed(8)
+    R = so3.random_rotation((16,), generator=gen, dtype=F64)
+    M = R @ torch.diag(torch.tensor([3.0, 2.0, -1.0], dtype=F64)) @ so3.random_rotation((16,), generator=gen, dtype=F64)
+    assert torch.all(det3(M) < 0)
+    P = so3.project_to_so3(M)
+    assert_rotation(P)
+    # optimal: tr(P^T M) >= tr(Q^T M) for Haar-random and for nearby rotations Q
+    score = lambda Q: (Q * M).sum((-1, -2))  # noqa: E731
+    Q = torch.cat([so3.random_rotation((512, 16), generator=gen, dtype=F64),
+                   P @ so3.so3_exp(0.05 * torch.randn(512, 16, 3, generator=gen, dtype=F64))])
+    assert torch.all(score(P) >= score(Q) - 1e-12)
+    # closed form: sum of the singular values with the smallest one negated
+    S = torch.linalg.svdvals(M)
+    torch.testing.assert_close(score(P), S[:, 0] + S[:, 1] - S[:, 2], atol=1e-12, rtol=0)
+    assert torch.autograd.gradcheck(so3.project_to_so3, (M[:3].clone().requires_grad_(True),))
+
+
 def test_random_rotation_haar():
     gen = torch.Generator().manual_seed(0)
     R = so3.random_rotation((20000,), generator=gen, dtype=F64)
@@ -376,6 +412,27 @@ def test_slerp(R0, R1, t):
     tt = torch.tensor([0.0, t, 1.0], dtype=F64)
     Rb = so3.slerp(R0, R1, tt)
     assert torch.allclose(Rb[0], R0[0], atol=1e-14) and torch.allclose(Rb[2], R1[2], atol=1e-12)
+
+
+@pytest.mark.parametrize("delta", [0.0, 1e-12, 1e-9, 1e-6, 1e-3])
+@pytest.mark.parametrize("dtype", [F64, torch.float32])
+def test_slerp_between_nearly_antipodal_rotations(delta, dtype):
+    """Relative angle pi - delta: the path stays on the geodesic, gradients stay finite."""
+    gen = torch.Generator().manual_seed(6)
+    R0 = so3.random_rotation((64,), generator=gen, dtype=F64)
+    axis = torch.nn.functional.normalize(torch.randn(64, 3, generator=gen, dtype=F64), dim=-1)
+    R1 = R0 @ so3.so3_exp(axis * (math.pi - delta))
+    t = torch.rand(64, generator=gen, dtype=F64)
+    R0d, R1d = R0.to(dtype).clone().requires_grad_(True), R1.to(dtype)
+    Rt = so3.slerp(R0d, R1d, t.to(dtype))
+    tol = 1e-12 if dtype == F64 else 3e-6
+    total = so3.geodesic_angle(R0, R1)
+    a0 = so3.geodesic_angle(R0, Rt.detach().double())
+    a1 = so3.geodesic_angle(Rt.detach().double(), R1)
+    assert float((a0 - t * total).abs().max()) < tol
+    assert float((a1 - (1 - t) * total).abs().max()) < tol
+    Rt.sum().backward()
+    assert torch.isfinite(R0d.grad).all()
 
 
 # ------------------------------------------------------------------------------------------------

@@ -63,12 +63,13 @@ def token_sets(
 
 
 def global_elements(dtype: torch.dtype = torch.float64) -> Any:
-    """One global SE(3) element: near identity / near pi / Haar rotations, up to 1e3 translations.
+    """One global SE(3) element: all rotation kinds (near identity, near pi, ...), translations up to 1e3.
 
-    In float32 the translations stop at 1e2: the inputs' poses themselves are then rounded to
-    about 1e-5 of the token spread, which is what a float32 check to 1e-4 can resolve.
+    ``dtype`` is the dtype of the tokens under test; the element itself is drawn in float64
+    (:func:`~geotok.testing.assert_equivariant` applies it in float64 and casts back).
     """
-    return gst.se3_elements(dtype=torch.float64, max_translation=1e3 if dtype == torch.float64 else 1e2)
+    del dtype
+    return gst.se3_elements(dtype=torch.float64, max_translation=1e3)
 
 
 def perturb_masked(tokens: GeometricTokens, seed: int, *, nan: bool = False) -> GeometricTokens:

@@ -50,7 +50,9 @@ def test_self_attention_is_se3_equivariant(data, dtype, heads, n, seed):
 
 
 @settings(max_examples=40)
-@given(data=st.data(), dtype=DTYPES, heads=st.integers(1, 2), nq=st.integers(1, 4), nk=st.integers(1, 5), seed=gst.seeds())
+@given(
+    data=st.data(), dtype=DTYPES, heads=st.integers(1, 2), nq=st.integers(1, 4), nk=st.integers(1, 5), seed=gst.seeds()
+)
 def test_cross_attention_is_se3_equivariant(data, dtype, heads, nq, nk, seed):
     qt = data.draw(feature_types(heads))
     kt = data.draw(feature_types(heads))
@@ -307,7 +309,8 @@ def test_invalid_arguments_raise_named_errors():
     with pytest.raises(ValueError, match="point_similarity"):
         GF.gta_attention(
             torch.zeros(1, 1, 1, 3), torch.zeros(1, 1, 1, 3), torch.zeros(1, 1, 1, 3), torch.eye(3)[None, None],
-            torch.zeros(1, 1, 3), torch.eye(3)[None, None], torch.zeros(1, 1, 3), FeatureType(0, 1), point_similarity="x",
+            torch.zeros(1, 1, 3), torch.eye(3)[None, None], torch.zeros(1, 1, 3), FeatureType(0, 1),
+            point_similarity="x",
         )  # fmt: skip
 
 

@@ -41,7 +41,8 @@ def test_masked_keys_do_not_influence_attention(data, dtype, mode, nan, seed):
     _valid_close(cross(queries, keys), cross(queries, perturb_masked(keys, seed, nan=nan)), queries.mask, tol)
     _valid_close(selfa(queries), selfa(perturb_masked(queries, seed, nan=nan)), queries.mask, tol)
     # outputs of masked queries are zero
-    assert torch.equal(cross(queries, keys).features[~queries.mask], torch.zeros_like(queries.features[~queries.mask][..., : qt.dim]))
+    masked_out = cross(queries, keys).features[~queries.mask]
+    assert torch.equal(masked_out, torch.zeros_like(masked_out))
 
 
 @settings(max_examples=15)

@@ -88,7 +88,8 @@ def test_dropout_in_training_keeps_equivariance_for_a_fixed_seed(data, seed):
     ft = data.draw(feature_types(2))
     tokens = data.draw(token_sets(ft, (2,), 5, torch.float64))
     g = data.draw(global_elements(torch.float64))
-    enc = _init(GeometricTransformerEncoder(ft, 2, 2, dropout=0.3, attention_dropout=0.3), torch.float64, seed).train()
+    enc = GeometricTransformerEncoder(ft, 2, 2, hidden_dim=16, dropout=0.3, attention_dropout=0.3)
+    enc = _init(enc, torch.float64, seed).train()
 
     def run(t: GeometricTokens) -> GeometricTokens:
         torch.manual_seed(1234)

@@ -254,6 +254,21 @@ def test_missing_camera_parameters_rejected(tmp_path, missing):
         ds.load_episode(1)
 
 
+def test_robomimic_file_given_as_dataset(tmp_path):
+    """The likely mistake: passing a robomimic / MimicGen file (no camera parameters) instead of a converted dataset."""
+    src = tmp_path / "image.hdf5"
+    with h5py.File(src, "w") as f:
+        f.create_group("data/demo_0/obs").create_dataset("agentview_image", data=np.zeros((2, 4, 4, 3), np.uint8))
+    with pytest.raises(MissingCameraParametersError, match="robomimic / MimicGen file.*import_robomimic.py"):
+        EpisodeDataset(src)
+    ep_file = write_episode(tmp_path / "one.h5", make_episode(T=2))
+    with pytest.raises(DatasetFormatError, match="single RAVEN episode file"):
+        EpisodeDataset(ep_file)
+    (tmp_path / "notes.txt").write_text("hello")
+    with pytest.raises(DatasetFormatError, match="is a file; a RAVEN dataset is a directory"):
+        EpisodeDataset(tmp_path / "notes.txt")
+
+
 def test_not_a_dataset(tmp_path):
     with pytest.raises(DatasetFormatError, match="meta.json is missing"):
         EpisodeDataset(tmp_path)
@@ -293,6 +308,17 @@ def test_dataset_round_trip_and_meta(tmp_path):
         assert_episodes_equal(e, ds.load_episode(i))
         assert ds.episode_metadata(i) == e.metadata
     np.testing.assert_array_equal(ds.read_rgb(1, "wrist", [3, 0, 0, 5]), eps[1].cameras["wrist"].rgb[[3, 0, 0, 5]])
+    rgb = eps[2].cameras["front"].rgb
+    np.testing.assert_array_equal(ds.read_rgb(2, "front", [4, 5]), rgb[4:6])  # contiguous: no fancy-index copy
+    np.testing.assert_array_equal(ds.read_rgb(2, "front", np.array([-1, 0])), rgb[[-1, 0]])
+    np.testing.assert_array_equal(ds.read_rgb(2, "front", slice(1, 3)), rgb[1:3])
+    assert ds.read_rgb(2, "front", []).shape == (0, 20, 24, 3)
+    with pytest.raises(IndexError, match="frame indices"):
+        ds.read_rgb(2, "front", [0, 7])
+    with pytest.raises(KeyError, match="'side' is not one of"):
+        ds.read_rgb(2, "side", [0])
+    with pytest.raises(ValueError, match="1-D"):
+        ds.read_rgb(2, "front", [[0]])
 
     low = ds.low_dim_arrays()
     np.testing.assert_array_equal(low["robots"]["robot0"]["eef_pos"], np.concatenate([e.robots["robot0"].eef_pos for e in eps]))

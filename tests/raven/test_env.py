@@ -148,6 +148,8 @@ def test_bad_actions_raise(lift_fast):
         lift_fast.step({"robot0": {**good, "target_quat_wxyz": [1.0, 1.0, 0.0, 0.0]}})
     with pytest.raises(ValueError, match="finite"):
         lift_fast.step({"robot0": {**good, "target_pos": [np.nan, 0.0, 1.0]}})
+    with pytest.raises(ValueError, match="gripper"):
+        lift_fast.step({"robot0": {k: v for k, v in good.items() if k != "gripper"}})
     with pytest.raises(TypeError, match="action"):
         lift_fast.step([1, 2, 3])
 

@@ -108,3 +108,22 @@ def test_eval_smoke_tiny_policy(tmp_path):
     assert payload["success_rate"] == saved["success_rate"]
     videos = list((out / "videos").glob("*.mp4"))
     assert len(videos) == 1 and videos[0].stat().st_size > 0
+
+
+@pytest.mark.slow
+def test_collect_with_viewpoint_perturbation_records_moved_cameras(tmp_path):
+    from raven.data import EpisodeDataset
+    from raven.sim.collect import collect
+
+    out = tmp_path / "vp"
+    result = collect("Lift", 2, out, workers=0, height=24, width=24, seed=7, progress=False, viewpoint=True)
+    assert result.total == 2
+    data = EpisodeDataset(out)
+    poses = []
+    for i in range(len(data)):
+        meta = data.episode_metadata(i)
+        assert abs(meta["viewpoint"]["yaw_deg"]) <= 40 and abs(meta["viewpoint"]["pitch_deg"]) <= 20
+        extrinsics = data.read_camera_params(i)["agentview"]["extrinsics"]
+        np.testing.assert_allclose(extrinsics[0], extrinsics[-1], atol=1e-12)  # fixed within an episode
+        poses.append(extrinsics[0])
+    assert np.abs(poses[0] - poses[1]).max() > 1e-3  # a new viewpoint per episode

@@ -204,3 +204,15 @@ def test_policy_absolute_targets_move_with_the_world(g, seed):
         Rb = quat_wxyz_to_matrix(torch.as_tensor(b[r]["target_quat_wxyz"])).numpy()
         np.testing.assert_allclose(Rb, R @ Ra, atol=1e-7)
         np.testing.assert_allclose(b[r]["gripper"], a[r]["gripper"], atol=1e-9)
+
+
+@settings(max_examples=10)
+@given(g=se3_elements(dtype=torch.float64, max_translation=10.0), seed=st.integers(0, 2**16))
+def test_float32_model_is_equivariant_to_float32_tolerance(g, seed):
+    """The float32 network (what trains): relative actions and encoder tokens to ~1e-4 relative."""
+    cfg = tiny_config(2)
+    model = make_model(cfg, seed % 5).float()
+    obs = random_obs(cfg, batch=2, seed=seed)
+    noise = torch.randn(model.noise_shape(2), generator=torch.Generator().manual_seed(seed))
+    assert_equivariant(model.encode, (obs,), move_world, transform_tokens, g=g, atol=1e-4, rtol=1e-4)
+    assert_equivariant(lambda o: model.sample(o, noise=noise), (obs,), move_world, invariant, g=g, atol=1e-4, rtol=1e-4)

@@ -206,6 +206,38 @@ def test_dataloader_workers(dataset_root):
     assert n == len(sd)
     clone = pickle.loads(pickle.dumps(sd))
     assert torch.equal(clone[3]["action"]["robot0"]["target_pos"], sd[3]["action"]["robot0"]["target_pos"])
+    # what the workers read (through their own handles, the parent's still open) is what the parent reads
+    ev = SequenceDataset(dataset_root, crop=(28, 28), train=False)
+    want = [ev[i] for i in range(len(ev))]
+    got = [s for b in torch.utils.data.DataLoader(ev, batch_size=16, num_workers=2) for s in _unbatch(b)]
+    assert len(got) == len(want)
+    for a, b in zip(got, want):
+        for c in ("front", "wrist"):
+            for k in ("rgb", "intrinsics", "extrinsics"):
+                assert torch.equal(a["obs"]["cameras"][c][k], b["obs"]["cameras"][c][k])
+        assert torch.equal(a["action"]["robot0"]["target_pos"], b["action"]["robot0"]["target_pos"])
+        assert torch.equal(a["action_is_pad"], b["action_is_pad"])
+
+
+def test_given_generator_is_decorrelated_across_workers(dataset_root):
+    """Workers inherit the generator's state; without reseeding, worker k's i-th crop would equal worker 0's."""
+    sd = SequenceDataset(dataset_root, crop=(20, 20), train=True, generator=torch.Generator().manual_seed(5))
+    loader = torch.utils.data.DataLoader(sd, batch_size=1, num_workers=2)  # batches alternate between workers
+    K = [b["obs"]["cameras"]["front"]["intrinsics"][0, 0, :2, 2] for _, b in zip(range(24), loader)]
+    pairs = [torch.equal(K[2 * i], K[2 * i + 1]) for i in range(12)]
+    assert not all(pairs)
+    again = [b["obs"]["cameras"]["front"]["intrinsics"][0, 0, :2, 2] for _, b in zip(range(24), loader)]
+    assert all(torch.equal(a, b) for a, b in zip(K, again))  # still reproducible
+
+
+def _unbatch(batch):
+    """Split a collated batch back into per-sample dicts."""
+    n = batch["action_is_pad"].shape[0]
+
+    def pick(x, i):
+        return {k: pick(v, i) for k, v in x.items()} if isinstance(x, dict) else x[i]
+
+    return [pick(batch, i) for i in range(n)]
 
 
 def test_subsets_split_and_low_dim(dataset_root):

@@ -154,3 +154,66 @@ def test_bad_arguments(env):
         C.camera_intrinsics(env.sim, "agentview", H, 84.0)
     with pytest.raises(ValueError, match="points"):
         C.project_points(np.zeros(2), np.eye(3), np.eye(4))
+
+
+# ---------------------------------------------------------------------- properties (no simulator)
+import torch  # noqa: E402
+from hypothesis import given, settings  # noqa: E402
+from hypothesis import strategies as st  # noqa: E402
+
+from geotok.testing import assert_invariant, transform_points  # noqa: E402
+from geotok.testing import strategies as gst  # noqa: E402
+
+
+def _pose_matrix_action(g, T):
+    """The global action on camera-to-world matrices: ``T -> g T``."""
+    return g.as_matrix().to(T.dtype) @ T
+
+
+@settings(max_examples=50)
+@given(g=gst.se3_elements(), cam=gst.se3_elements(max_translation=2.0), seed=gst.seeds())
+def test_projection_is_invariant_to_a_global_rigid_motion(g, cam, seed):
+    rng = np.random.default_rng(seed)
+    K = np.array([[rng.uniform(40, 300), 0, rng.uniform(10, 100)], [0, rng.uniform(40, 300), rng.uniform(10, 100)],
+                  [0, 0, 1]])
+    T = cam.as_matrix().numpy()
+    # points in front of the camera (depth 0.2 .. 5), expressed in the world
+    local = np.column_stack([rng.uniform(-1, 1, 8), rng.uniform(-1, 1, 8), rng.uniform(0.2, 5.0, 8)])
+    points = local @ T[:3, :3].T + T[:3, 3]
+
+    def project(x, T_):
+        uv, depth = C.project_points(x.numpy(), K, T_.numpy())
+        return torch.from_numpy(np.concatenate([uv, depth[:, None]], axis=1))
+
+    assert_invariant(project, (torch.from_numpy(points), torch.from_numpy(T)), (transform_points, _pose_matrix_action),
+                     g=g, rtol=1e-9, atol=1e-7)
+    uv, depth = C.project_points(points, K, T)
+    np.testing.assert_allclose(depth, local[:, 2], rtol=1e-9, atol=1e-9)
+    np.testing.assert_allclose(uv, (local[:, :2] / local[:, 2:]) * K.diagonal()[:2] + K[:2, 2], rtol=1e-9, atol=1e-7)
+
+
+@given(q=gst.unit_quaternions(order="wxyz"))
+def test_quaternion_conversions_round_trip_canonical(q):
+    from raven.sim.env import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+
+    q = q.numpy()
+    R = quat_wxyz_to_matrix(q)
+    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
+    back = matrix_to_quat_wxyz(R)
+    assert back[0] >= 0
+    if abs(q[0]) > 1e-6:
+        np.testing.assert_allclose(back, q if q[0] >= 0 else -q, atol=1e-9)
+    else:  # a half turn: q and -q both have w = 0
+        assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 1e-9
+    np.testing.assert_allclose(quat_wxyz_to_matrix(back), R, atol=1e-12)
+
+
+@given(st.integers(min_value=1, max_value=64), st.integers(min_value=1, max_value=64))
+def test_noise_frames_are_flagged_and_smooth_ones_not(h, w):
+    rng = np.random.default_rng(h * 100 + w)
+    yy, xx = np.mgrid[0:h, 0:w]
+    smooth = np.stack([(xx * 2) % 256, (yy * 3) % 256, np.full_like(xx, 128)], axis=-1).astype(np.uint8)
+    assert not C.is_corrupted_frame(smooth)
+    if h * w >= 16:
+        noise = rng.integers(0, 256, size=(h, w, 3), dtype=np.uint8)
+        assert C.is_corrupted_frame(noise)

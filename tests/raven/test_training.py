@@ -179,6 +179,23 @@ def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset,
         policy.select_action({"cameras": {}, "robots": obs[0]["robots"]})
 
 
+def test_two_arm_dataset_trains_and_deploys(tmp_path):
+    """Two arms end to end: both arms' actions are learned and returned by the policy."""
+    data = write_synthetic_dataset(tmp_path / "two_arms", episodes=2, steps=8, size=40, num_arms=2, seed=5)
+    cfg = tiny_config(data, tmp_path, "--train.steps", "3", "--train.batch_size", "4", "--train.run_name", "two",
+                      "--train.checkpoint_every", "3", "--train.val_every", "3")
+    run_dir = train(cfg)
+    assert cfg.model.robots == ("robot0", "robot1") and cfg.model.gripper_dims == (2, 2)
+    rows = read_metrics(run_dir)
+    assert all(np.isfinite(float(r["loss"])) for r in rows if r["loss"])
+    policy = load_policy(run_dir)
+    obs, _ = make_episode(np.random.default_rng(0), num_arms=2, size=40)
+    policy.reset()
+    action = policy.select_action(obs[0])
+    assert set(action) == {"robot0", "robot1"}
+    assert all(np.isfinite(v).all() for arm in action.values() for v in arm.values())
+
+
 # -- overfitting ----------------------------------------------------------------------------------
 @pytest.mark.slow
 def test_overfits_a_small_synthetic_dataset(dataset, tmp_path):

@@ -162,6 +162,69 @@ def test_non_equivariant_functions_fail(dtype):
         assert not check_equivariance(fn, (x,), a_in, a_out).passed
 
 
+def test_rotation_only_equivariance_is_not_enough():
+    """Equivariant to rotations, not to translations: caught by the default draws (which translate)."""
+    x = torch.randn(6, 3, dtype=F64, generator=torch.Generator().manual_seed(5))
+    norms = lambda x: x.norm(dim=-1)  # noqa: E731  (invariant only under rotations about the origin)
+    rotation = SE3(so3.random_rotation(generator=torch.Generator().manual_seed(0), dtype=F64), torch.zeros(3, dtype=F64))
+    assert assert_invariant(norms, x, "points", rotation).passed
+    with pytest.raises(AssertionError, match="is not equivariant"):
+        assert_invariant(norms, x, "points")
+    # and a point map that forgets the translation
+    with pytest.raises(AssertionError, match=r"out \[sample 0"):
+        assert_equivariant(lambda x: x.mean(-2), x, "vectors", "points", g=SE3(rotation.rotation, torch.ones(3, dtype=F64)))
+
+
+def _naive_log(R):
+    """acos-based SO(3) log: accurate for moderate angles, wrong within ~1e-3 of pi."""
+    c = ((R.diagonal(dim1=-2, dim2=-1).sum(-1) - 1) / 2).clamp(-1, 1)
+    theta = torch.acos(c)
+    small = theta < 1e-6
+    f = torch.where(small, torch.ones_like(theta), theta / torch.where(small, torch.ones_like(theta), torch.sin(theta)))
+    return so3.so3_vee(R) * f.unsqueeze(-1)
+
+
+def naive_round_trip(P):
+    """Should be the identity map on poses (hence equivariant); breaks only for rotations near pi."""
+    return SE3.unchecked(so3.so3_exp(_naive_log(P.rotation)), P.translation)
+
+
+def test_a_function_broken_only_near_pi_is_caught():
+    P = SE3.identity((), dtype=F64)
+    moderate = SE3(so3.so3_exp(torch.tensor([0.3, -1.0, 0.5], dtype=F64)), torch.ones(3, dtype=F64))
+    assert assert_equivariant(naive_round_trip, P, "poses", "poses", g=moderate).passed
+    # the default draws include a rotation within 1e-3 of pi (the second sample)
+    with pytest.raises(AssertionError, match=r"sample 1.*\n.*rotation angle\(s\) in \[3\.14"):
+        assert_equivariant(naive_round_trip, P, "poses", "poses")
+    # and the strategies find one
+    from hypothesis import HealthCheck, find
+
+    opts = settings(database=None, max_examples=500, derandomize=True, suppress_health_check=list(HealthCheck))
+    g = find(gst.se3_elements(), lambda g: not check_equivariance(naive_round_trip, P, "poses", "poses", g=g).passed,
+             settings=opts)
+    assert float(so3.so3_log(g.rotation).norm()) > math.pi - 1e-3
+
+
+def test_default_draws_cover_near_pi_and_near_identity():
+    rep = check_equivariance(centroid, torch.randn(5, 4, 3, dtype=F64), "points", "points", n_samples=6, seed=1,
+                             g_shape=(5,), translation_scale=2.0)
+    assert rep.passed and rep.n_samples == 6
+    from geotok.testing.equivariance import DEFAULT_SAMPLE_KINDS, _group_samples
+
+    assert DEFAULT_SAMPLE_KINDS == ("haar", "near_pi", "near_identity")
+    samples = _group_samples(None, 6, 1, (5,), 2.0)
+    angles = [so3.so3_log(g.rotation).norm(dim=-1) for g in samples]
+    for i in (1, 4):
+        assert bool(((angles[i] > math.pi - 1.01e-3) & (angles[i] < math.pi - 0.99e-9)).all())
+    for i in (2, 5):
+        assert bool(((angles[i] > 0.99e-9) & (angles[i] < 1.01e-3)).all())
+    assert all(g.shape == (5,) and g.dtype == F64 for g in samples)
+    for g in samples:
+        SE3(g.rotation, g.translation)  # valid rotations
+    with pytest.raises(ValueError, match="n_samples"):
+        check_equivariance(centroid, torch.randn(4, 3, dtype=F64), "points", "points", n_samples=0)
+
+
 def test_failure_message_is_readable():
     x = torch.randn(6, 3, dtype=F64)
     with pytest.raises(AssertionError) as info:
@@ -200,6 +263,14 @@ def test_inputs_are_transformed_in_float64_and_cast_back():
     x = torch.randn(3, 3, dtype=F32)
     assert_equivariant(fn, x, "points", "points", translation_scale=1e3)
     assert set(seen) == {F32}
+    # the transformed input is g(x) computed in float64, then rounded once to float32
+    inputs = []
+    x = torch.randn(200, 3, dtype=F32, generator=torch.Generator().manual_seed(3)) * 10
+    g = SE3.random(generator=torch.Generator().manual_seed(4), translation_scale=1e3, dtype=F64)
+    assert_equivariant(lambda y: inputs.append(y) or y, x, "points", "points", g=g)
+    assert inputs[1].dtype == F32
+    assert torch.equal(inputs[1], g.transform_points(x.double()).float())
+    assert not torch.equal(inputs[1], g.float().transform_points(x))  # what a float32 action would give
 
 
 def test_non_finite_and_structure_errors():

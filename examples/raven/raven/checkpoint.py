@@ -152,21 +152,22 @@ def save_model(directory: str | os.PathLike, state_dict: Mapping[str, Tensor], c
 
 
 def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", dtype: torch.dtype | None = None):
-    """Rebuild a :class:`raven.model.RavenModel` from a checkpoint (or run) directory.
+    """Rebuild the network of a checkpoint (or run) directory: a :class:`raven.model.RavenModel`, or the
+    baseline :class:`raven.baseline.diffpo.DiffusionPolicyModel` when the config's ``policy`` is ``"diffpo"``.
 
     Returns:
         ``(model, config)``, the model in eval mode on ``device``.
     """
     from safetensors.torch import load_file
 
-    from raven.model import RavenModel
+    from raven.policies import build_model
 
     ckpt = latest_checkpoint(path)
     if ckpt is None:
         raise ValueError(f"path: no checkpoint ({MODEL_FILE} + {CONFIG_FILE}) under {os.fspath(path)!r}")
     config = Config.from_json((ckpt / CONFIG_FILE).read_text())
     config.model.pretrained_backbone = None  # the checkpoint has the weights
-    model = RavenModel(config)
+    model = build_model(config)
     model.load_state_dict(load_file(str(ckpt / MODEL_FILE)))
     if dtype is not None:
         model = model.to(dtype)

@@ -20,7 +20,7 @@ end-effector poses, and the first ``n_action_steps = 8`` are queued and executed
 from __future__ import annotations
 
 from collections import deque
-from typing import Any, Mapping
+from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 import torch
@@ -30,11 +30,15 @@ from raven.config import Config
 from raven.data.transforms import center_crop_observation, resize_observation
 from raven.model import RavenModel
 
+if TYPE_CHECKING:
+    from raven.baseline.diffpo import DiffusionPolicyModel
+
 __all__ = ["RavenPolicy"]
 
 
 class RavenPolicy:
-    """Closed-loop wrapper around a trained :class:`~raven.model.RavenModel`.
+    """Closed-loop wrapper around a trained :class:`~raven.model.RavenModel` (or the baseline
+    :class:`~raven.baseline.diffpo.DiffusionPolicyModel`, which has the same ``predict_absolute``).
 
     Args:
         model: the network (put in eval mode here).
@@ -47,15 +51,17 @@ class RavenPolicy:
 
     def __init__(
         self,
-        model: RavenModel,
+        model: RavenModel | DiffusionPolicyModel,
         config: Config,
         *,
         device: str | torch.device = "cpu",
         n_action_steps: int | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
-        if not isinstance(model, RavenModel):
-            raise TypeError(f"model: expected a RavenModel, got {type(model).__name__}")
+        from raven.baseline.diffpo import DiffusionPolicyModel
+
+        if not isinstance(model, (RavenModel, DiffusionPolicyModel)):
+            raise TypeError(f"model: expected a RavenModel or DiffusionPolicyModel, got {type(model).__name__}")
         self.model = model.to(device).eval()
         self.config = config
         self.device = torch.device(device)
@@ -65,12 +71,15 @@ class RavenPolicy:
         self.generator = generator
         self._obs: deque[dict[str, Any]] = deque(maxlen=config.model.n_obs_steps)
         self._actions: deque[dict[str, dict[str, np.ndarray]]] = deque()
+        #: the most recent predicted chunk (absolute targets per arm), e.g. for drawing it into a video
+        self.last_chunk: dict[str, dict[str, np.ndarray]] | None = None
 
     # -- API ---------------------------------------------------------------------------------------
     def reset(self) -> None:
         """Forget the observation history and the queued actions (call at the start of an episode)."""
         self._obs.clear()
         self._actions.clear()
+        self.last_chunk = None
 
     def predict_action_chunk(self, obs: Mapping[str, Any], noise: Tensor | None = None) -> dict[str, dict[str, np.ndarray]]:
         """Add ``obs`` to the history and predict a whole chunk.
@@ -160,4 +169,5 @@ class RavenPolicy:
         for arm, fields in out.items():
             result[arm] = {k: v[0].detach().cpu().double().numpy() for k, v in fields.items()}
             result[arm]["gripper"] = np.clip(result[arm]["gripper"], -1.0, 1.0)
+        self.last_chunk = result
         return result

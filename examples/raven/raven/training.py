@@ -155,7 +155,7 @@ def _setup_distributed(device_name: str) -> tuple[DistInfo, torch.device]:
     if device_name == "cuda" and info.distributed:
         device_name = f"cuda:{info.local_rank}"
     device = torch.device(device_name)
-    if device.type == "cuda":
+    if device.type == "cuda" and device.index is not None:
         torch.cuda.set_device(device)
     if info.distributed and not dist.is_initialized():
         dist.init_process_group(backend="nccl" if device.type == "cuda" else "gloo")
@@ -338,7 +338,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         cfg: the configuration (``cfg.data.dataset`` is read unless datasets are given).
         train_set, val_set: datasets to use instead of ``cfg.data.dataset`` (tests).
     """
-    from raven.model import RavenModel, fit_normalizer
+    from raven.policies import build_model, fit_statistics
 
     tc = cfg.train
     info, device = _setup_distributed(tc.device)
@@ -355,9 +355,9 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     ckpt_root = run_dir / "checkpoints"
     resume_from = latest_checkpoint(ckpt_root) if tc.resume and ckpt_root.is_dir() else None
 
-    model = RavenModel(cfg).to(device)
+    model = build_model(cfg).to(device)
     if resume_from is None:
-        fit_normalizer(model, train_set, max_samples=cfg.data.stats_samples, seed=tc.seed)
+        fit_statistics(model, train_set, max_samples=cfg.data.stats_samples, seed=tc.seed)
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
     scheduler = cosine_with_warmup(optimizer, tc.warmup_steps, tc.steps)
     ema = EMA(model, tc.ema_power, tc.ema_max_decay, tc.ema_decay) if tc.ema else None
@@ -434,7 +434,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         log.append({"step": 0, "epoch": 0, "lr": scheduler.get_last_lr()[0], "seconds": 0.0,
                     "val_loss": _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)})
     model.train()
-    running: dict[str, float] = {}
+    running: dict[str, Any] = {}
     running_n = 0
     while step < tc.steps:
         sampler.set_epoch(epoch, skip=epoch_pos * per_rank_batch)
@@ -453,17 +453,18 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
                 ema.update(model)
             step += 1
             epoch_pos += 1
-            for k, v in losses.items():
-                running[k] = running.get(k, 0.0) + float(v.detach())
+            for k, v in losses.items():  # summed on the device: no host sync per step
+                running[k] = running.get(k, 0.0) + v.detach()
             running_n += 1
             if progress is not None:
                 progress.update(1)
-                progress.set_postfix(loss=f"{float(losses['loss'].detach()):.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
+                if step % tc.log_every == 0 or step == tc.steps:
+                    progress.set_postfix(loss=f"{float(losses['loss'].detach()):.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
             val_loss = None
             if val_loader is not None and (step % tc.val_every == 0 or step == tc.steps):
                 val_loss = _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)
             if log is not None and (step % tc.log_every == 0 or val_loss is not None or step == tc.steps):
-                row = {k: v / running_n for k, v in running.items()}
+                row = {k: float(v) / running_n for k, v in running.items()}
                 row.update(step=step, epoch=epoch, lr=scheduler.get_last_lr()[0], seconds=time.time() - t_start)
                 if val_loss is not None:
                     row["val_loss"] = val_loss

@@ -12,7 +12,6 @@ Nothing here is equivariant, and no test claims it is.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
 from typing import Any, Mapping
 
 import numpy as np
@@ -21,28 +20,13 @@ from torch import Tensor, nn
 
 from geotok.groups import matrix_to_quat_wxyz, matrix_to_rot6d, quat_wxyz_to_matrix, rot6d_to_matrix
 from raven.backbone import build_backbone
+from raven.config import DiffPoConfig
 from raven.baseline.unet1d import ConditionalUnet1D
 from raven.normalize import MinMax
 
 __all__ = ["DiffPoConfig", "DiffusionPolicyModel", "fit_diffpo_normalizer"]
 
 ACTION_DIM = 10  # position 3 + 6D rotation 6 + gripper 1, per arm
-
-
-@dataclass
-class DiffPoConfig:
-    """The baseline's own hyperparameters (Diffusion Policy's image-policy defaults)."""
-
-    down_dims: tuple[int, ...] = (512, 1024, 2048)
-    kernel_size: int = 5
-    n_groups: int = 8
-    diffusion_step_embed_dim: int = 128
-    cond_predict_scale: bool = True
-    num_train_timesteps: int = 100
-    num_inference_steps: int = 100
-    beta_schedule: str = "squaredcos_cap_v2"
-    prediction_type: str = "epsilon"
-    share_backbone: bool = False  # Diffusion Policy: one ResNet per camera
 
 
 def _make_scheduler(dc: DiffPoConfig):

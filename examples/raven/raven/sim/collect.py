@@ -103,6 +103,12 @@ def _worker_init(config: dict[str, Any]) -> None:
         fast_render=config["fast_render"],
     )
     _WORKER["env"] = env
+    if config.get("viewpoint"):
+        from raven.sim.viewpoint import CameraPerturber, ViewpointRange
+
+        _WORKER["perturber"] = CameraPerturber(
+            env.sim, "agentview", ViewpointRange(), plane_height=float(env.env.table_offset[2])
+        )
     _WORKER["writer"] = DatasetWriter(config["out"], compression=config["compression"])
     _WORKER["config"] = config
 
@@ -115,6 +121,12 @@ def _worker_run(seed: int) -> EpisodeOutcome:
     config = _WORKER["config"]
     start = time.perf_counter()
     corrupted_before = env.corrupted_frames
+    viewpoint = None
+    if "perturber" in _WORKER:  # the agent-view camera orbited for this episode (seeded by the episode seed)
+        import numpy as np
+
+        yaw, pitch = _WORKER["perturber"].perturb(env.sim, np.random.default_rng(seed))
+        viewpoint = {"yaw_deg": float(np.rad2deg(yaw)), "pitch_deg": float(np.rad2deg(pitch))}
     expert = make_expert(env, seed=seed)
     metadata = {
         "task": env.task,
@@ -125,6 +137,7 @@ def _worker_run(seed: int) -> EpisodeOutcome:
         "cameras": list(env.camera_names),
         "image_size": [env.height, env.width],
         "horizon": env.horizon,
+        "viewpoint": viewpoint,
     }
     rec = writer.record_episode(metadata)
     try:
@@ -206,6 +219,7 @@ def collect(
     compression: str | None = "gzip",
     progress: bool = True,
     start_method: str = "spawn",
+    viewpoint: bool = False,
 ) -> CollectResult:
     """Collect ``episodes`` successful expert episodes of ``task`` into the dataset directory ``out``.
 
@@ -227,6 +241,8 @@ def collect(
         compression: RGB compression of the episode files (``"gzip"``, ``"lzf"``, ``None``).
         progress: show a tqdm progress bar.
         start_method: multiprocessing start method (``"spawn"`` is safe with EGL; ``"fork"`` starts faster).
+        viewpoint: orbit the agent-view camera at every reset (+-40 deg yaw, +-20 deg pitch about the point its
+            optical axis meets the table; :mod:`raven.sim.viewpoint`), seeded by the episode seed.
 
     Returns:
         A :class:`CollectResult`.
@@ -262,6 +278,7 @@ def collect(
                 "robots": robots_list,
                 "control_mode": control_mode,
                 "image_size": [height, width],
+                "viewpoint_perturbation": bool(viewpoint),
             },
         ),
         compression=compression,
@@ -279,6 +296,7 @@ def collect(
         "out": str(out_path),
         "compression": compression,
         "settle_steps": settle_steps,
+        "viewpoint": bool(viewpoint),
         "mujoco_gl": os.environ.get("MUJOCO_GL", "egl"),
         "sys_path": list(sys.path),
     }

@@ -69,7 +69,12 @@ def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
 
 
 def _as_vector(value: Any, size: int, name: str) -> np.ndarray:
-    arr = np.asarray(value, dtype=np.float64)
+    if value is None:
+        raise ValueError(f"{name} is missing: expected {size} numbers")
+    try:
+        arr = np.asarray(value, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name} must be {size} numbers, got {type(value).__name__}") from exc
     if arr.shape != (size,):
         raise ValueError(f"{name} must have shape ({size},), got {arr.shape}")
     if not np.all(np.isfinite(arr)):

@@ -108,8 +108,13 @@ class Expert:
     """Base class of the waypoint experts.
 
     Subclasses implement :meth:`plan`, returning the list of :class:`Phase` for the episode; helpers give grasp
-    orientations and object poses. Use: ``expert.reset(env, seed)`` after ``env.reset(seed)``, then
-    ``action = expert.act()`` at every step until ``expert.done``.
+    orientations and object poses. Use: ``expert = make_expert(env, seed=seed)``; ``expert.reset(seed)`` after
+    ``env.reset(seed)``; then ``action = expert.act()`` before every ``env.step(action)``. Once the plan has run out
+    (``expert.done``) the last setpoints are held.
+
+    Args:
+        env: the environment of one of :attr:`tasks`.
+        seed: seed of the per-episode variation (``reset(seed)`` reseeds it).
     """
 
     #: task names the expert solves
@@ -128,6 +133,8 @@ class Expert:
         self.phase_index = 0
         self.phase_steps = 0
         self.memory: dict[str, Any] = {}
+        self.retries = 0
+        self._last_gripper: dict[str, float] = {}
         self._goal: dict[str, Pose] = {}
         self._cmd: dict[str, Pose] = {}
         self._arms: dict[str, _ArmInfo] = {}
@@ -304,7 +311,7 @@ class Expert:
 
     def _gripper_value(self, phase: Phase | None, arm: str) -> float:
         if phase is None:
-            return getattr(self, "_last_gripper", {}).get(arm, OPEN)
+            return self._last_gripper.get(arm, OPEN)
         g = phase.gripper
         return float(g[arm] if isinstance(g, dict) else g)
 

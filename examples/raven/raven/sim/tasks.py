@@ -43,9 +43,9 @@ TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
         TaskSpec("Lift", "Lift", 1, _SINGLE, horizon=120, expert_steps=41),
-        TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=200, expert_steps=82),
+        TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=200, expert_steps=85),
         TaskSpec("PickPlaceCan", "PickPlaceCan", 1, _SINGLE, horizon=350, expert_steps=166),
-        TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=300, expert_steps=124),
+        TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=320, expert_steps=141),
         TaskSpec("TwoArmLift", "TwoArmLift", 2, _TWO, horizon=150, expert_steps=62),
     )
 }
