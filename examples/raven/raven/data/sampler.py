@@ -1,0 +1,285 @@
+"""Training samples: observation history + action horizon from an episode dataset.
+
+:class:`SequenceDataset` is a ``torch.utils.data.Dataset`` over every ``(episode, t)`` pair.
+Sample ``(e, t)`` holds the observations at steps ``t - To + 1 .. t`` and the actions at steps
+``t .. t + Ta - 1`` of episode ``e``; indices outside the episode repeat its first / last step,
+and ``action_is_pad`` marks the action steps past the end. The dict layout is the
+"Training samples" contract of ``DESIGN.md``::
+
+    {"obs": {"cameras": {name: {"rgb": uint8[To, 3, h, w], "intrinsics": float32[To, 3, 3],
+                                "extrinsics": float32[To, 4, 4], "distortion": float32[To, 4]}},
+             "robots": {arm: {"eef_pos": float32[To, 3], "eef_quat_wxyz": float32[To, 4],
+                              "gripper": float32[To, G]}}},
+     "action": {arm: {"target_pos": float32[Ta, 3], "target_quat_wxyz": float32[Ta, 4],
+                      "gripper": float32[Ta, 1]}},
+     "action_is_pad": bool[Ta]}
+
+Images are optionally resized, then cropped: a random window at training (one window per
+camera and sample, shared by all history steps), the centred window at evaluation; the
+intrinsics follow (:mod:`raven.data.transforms`).
+
+Low-dimensional streams and camera parameters of the selected episodes are loaded into memory
+at construction (a few hundred bytes per step); frames are read from HDF5 on demand, through
+handles each DataLoader worker opens for itself.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+from typing import Any, Sequence
+
+import numpy as np
+import torch
+
+from .storage import EpisodeDataset
+from .transforms import center_crop_offsets, crop_intrinsics, resize_image, resize_intrinsics
+
+__all__ = ["SequenceDataset", "split_episodes"]
+
+
+def split_episodes(n: int, val_fraction: float = 0.1, seed: int = 0) -> tuple[list[int], list[int]]:
+    """Seeded split of episode indices ``0..n-1`` into (train, validation), each sorted.
+
+    ``round(n * val_fraction)`` episodes go to validation, at least one when ``val_fraction > 0``
+    and ``n >= 2``, and at least one episode always stays in training.
+    """
+    if not isinstance(n, (int, np.integer)) or n < 1:
+        raise ValueError(f"n: expected a positive number of episodes, got {n!r}")
+    if not 0.0 <= float(val_fraction) < 1.0:
+        raise ValueError(f"val_fraction: expected 0 <= val_fraction < 1, got {val_fraction!r}")
+    n_val = int(round(n * float(val_fraction)))
+    if val_fraction > 0 and n >= 2:
+        n_val = max(n_val, 1)
+    n_val = min(n_val, n - 1)
+    perm = np.random.default_rng(seed).permutation(int(n))
+    return sorted(int(i) for i in perm[n_val:]), sorted(int(i) for i in perm[:n_val])
+
+
+def _pair(name: str, value: Any) -> tuple[int, int] | None:
+    if value is None:
+        return None
+    if isinstance(value, (int, np.integer)):
+        value = (int(value), int(value))
+    try:
+        h, w = (int(v) for v in value)
+    except (TypeError, ValueError) as exc:
+        raise TypeError(f"{name}: expected (height, width), one int, or None; got {value!r}") from exc
+    if h < 1 or w < 1:
+        raise ValueError(f"{name}: expected positive (height, width), got {(h, w)}")
+    return h, w
+
+
+class SequenceDataset(torch.utils.data.Dataset):
+    """Observation-history / action-horizon samples over all ``(episode, t)`` pairs.
+
+    Args:
+        source: dataset directory or an :class:`~raven.data.EpisodeDataset`.
+        obs_steps: ``To``, observation history length (steps ``t - To + 1 .. t``).
+        action_steps: ``Ta``, action horizon (steps ``t .. t + Ta - 1``).
+        crop: ``(h, w)`` crop size, one int, or ``None`` for no crop.
+        train: random crop if ``True``, centre crop if ``False``.
+        episodes: indices of the episodes to use (a split); all by default.
+        resize: optional ``(H', W')`` every frame is resized to before cropping (intrinsics scaled).
+        cameras: subset/order of camera names; all by default.
+        generator: optional ``torch.Generator`` for the random crops; by default torch's global RNG
+            (which ``DataLoader`` seeds differently in every worker). Inside a ``DataLoader`` worker a
+            given generator is replaced, on first use, by one seeded with ``generator.initial_seed() +
+            worker id``: otherwise every worker would inherit the same state and draw the same crops.
+    """
+
+    def __init__(
+        self,
+        source: str | os.PathLike | EpisodeDataset,
+        obs_steps: int = 2,
+        action_steps: int = 16,
+        crop: tuple[int, int] | int | None = (76, 76),
+        train: bool = True,
+        episodes: Sequence[int] | None = None,
+        resize: tuple[int, int] | int | None = None,
+        cameras: Sequence[str] | None = None,
+        generator: torch.Generator | None = None,
+    ) -> None:
+        super().__init__()
+        if isinstance(source, EpisodeDataset):
+            self.episodes_dataset = source
+        elif isinstance(source, (str, os.PathLike)):
+            self.episodes_dataset = EpisodeDataset(Path(source))
+        else:
+            raise TypeError(f"source: expected a dataset path or EpisodeDataset, got {type(source).__name__}")
+        ds = self.episodes_dataset
+        for name, v in (("obs_steps", obs_steps), ("action_steps", action_steps)):
+            if not isinstance(v, (int, np.integer)) or isinstance(v, bool) or v < 1:
+                raise ValueError(f"{name}: expected a positive int, got {v!r}")
+        self.obs_steps, self.action_steps = int(obs_steps), int(action_steps)
+        self.crop = _pair("crop", crop)
+        self.resize = _pair("resize", resize)
+        self.train = bool(train)
+        self.generator = generator
+        self._worker_gen: tuple[int, torch.Generator] | None = None
+        if len(ds) == 0:
+            raise ValueError(f"source: the dataset at {str(ds.root)!r} has no episodes")
+        if episodes is None:
+            episodes = list(range(len(ds)))
+        self.episodes = [int(e) for e in episodes]
+        for e in self.episodes:
+            if not 0 <= e < len(ds):
+                raise ValueError(f"episodes: index {e} out of range for {len(ds)} episodes")
+        if not self.episodes:
+            raise ValueError("episodes: expected at least one episode index, got none")
+        if cameras is None:
+            cameras = ds.camera_names
+        missing = [c for c in cameras if c not in ds.camera_models]
+        if missing:
+            raise ValueError(f"cameras: {missing} not in the dataset's cameras {ds.camera_names}")
+        self.camera_names = list(cameras)
+        self.robot_names = ds.robot_names
+        self.camera_models = {c: ds.camera_models[c] for c in self.camera_names}
+        stored = ds.image_sizes
+        self.stored_image_sizes = {c: stored[c] for c in self.camera_names}
+        self.image_sizes: dict[str, tuple[int, int]] = {}
+        for c in self.camera_names:
+            size = self.resize or self.stored_image_sizes[c]
+            if self.crop is not None and (self.crop[0] > size[0] or self.crop[1] > size[1]):
+                raise ValueError(f"crop: {self.crop} is larger than camera {c!r}'s images {size}")
+            self.image_sizes[c] = self.crop or size
+
+        # -- preload low-dim streams and camera parameters (float64) ----------------------
+        lengths = np.array([ds.num_steps(e) for e in self.episodes], dtype=np.int64)
+        self.episode_lengths = lengths
+        self._offsets = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
+        low: dict[str, dict[str, dict[str, list[np.ndarray]]]] = {"robots": {}, "actions": {}}
+        cams: dict[str, dict[str, list[np.ndarray]]] = {c: {"intrinsics": [], "extrinsics": [], "distortion": []} for c in self.camera_names}
+        for e in self.episodes:
+            ld = ds.read_low_dim(e)
+            for g in ("robots", "actions"):
+                for arm, fields in ld[g].items():
+                    for k, v in fields.items():
+                        low[g].setdefault(arm, {}).setdefault(k, []).append(v)
+            cp = ds.read_camera_params(e)
+            for c in self.camera_names:
+                for k in cams[c]:
+                    cams[c][k].append(cp[c][k])
+        ds.close()  # no handle survives into forked DataLoader workers
+        self._low = {g: {a: {k: np.concatenate(v) for k, v in f.items()} for a, f in arms.items()} for g, arms in low.items()}
+        self._cam_params = {c: {k: np.concatenate(v) for k, v in f.items()} for c, f in cams.items()}
+        if self.resize is not None:
+            for c in self.camera_names:
+                self._cam_params[c]["intrinsics"] = resize_intrinsics(
+                    self._cam_params[c]["intrinsics"], self.stored_image_sizes[c], self.resize
+                )
+        # every (episode position, t) pair
+        self._index = np.concatenate(
+            [np.stack([np.full(T, j, dtype=np.int64), np.arange(T, dtype=np.int64)], axis=1) for j, T in enumerate(lengths)]
+        )
+
+    # ------------------------------------------------------------------------------------
+    def __len__(self) -> int:
+        return int(self._index.shape[0])
+
+    @property
+    def num_episodes(self) -> int:
+        return len(self.episodes)
+
+    @property
+    def gripper_dims(self) -> dict[str, int]:
+        """Arm -> number of gripper state values ``G``."""
+        return {a: int(f["gripper"].shape[1]) for a, f in self._low["robots"].items()}
+
+    def low_dim_arrays(self) -> dict[str, dict[str, dict[str, np.ndarray]]]:
+        """The low-dim streams of this dataset's episodes concatenated over time (float64, for normalization).
+
+        ``{"robots": {arm: {"eef_pos": [N, 3], "eef_quat_wxyz": [N, 4], "gripper": [N, G]}},
+        "actions": {arm: {"target_pos": [N, 3], "target_quat_wxyz": [N, 4], "gripper": [N, 1]}}}``.
+        """
+        return {g: {a: {k: v.copy() for k, v in f.items()} for a, f in arms.items()} for g, arms in self._low.items()}
+
+    def iter_low_dim(self) -> Any:
+        """Yield, per episode of this dataset, ``(episode index, {"robots": ..., "actions": ...})`` (float64 views).
+
+        Use it for statistics that must not cross episode borders (for example relative actions
+        ``P_t^{-1} T_target[t + k]``).
+        """
+        for j, e in enumerate(self.episodes):
+            sl = slice(int(self._offsets[j]), int(self._offsets[j] + self.episode_lengths[j]))
+            yield e, {g: {a: {k: v[sl] for k, v in f.items()} for a, f in arms.items()} for g, arms in self._low.items()}
+
+    def locate(self, index: int) -> tuple[int, int]:
+        """``(episode index in the EpisodeDataset, t)`` of sample ``index``."""
+        j, t = self._index[index]
+        return self.episodes[int(j)], int(t)
+
+    def split(self, val_fraction: float = 0.1, seed: int = 0) -> tuple["SequenceDataset", "SequenceDataset"]:
+        """(train, validation) datasets over a seeded split of this dataset's episodes (validation centre-crops)."""
+        tr, va = split_episodes(len(self.episodes), val_fraction, seed)
+        kw = dict(obs_steps=self.obs_steps, action_steps=self.action_steps, crop=self.crop, resize=self.resize,
+                  cameras=self.camera_names, generator=self.generator)
+        return (
+            SequenceDataset(self.episodes_dataset, train=True, episodes=[self.episodes[i] for i in tr], **kw),
+            SequenceDataset(self.episodes_dataset, train=False, episodes=[self.episodes[i] for i in va], **kw),
+        )
+
+    def _crop_offsets(self, size: tuple[int, int]) -> tuple[int, int]:
+        assert self.crop is not None
+        h, w = self.crop
+        if not self.train:
+            return center_crop_offsets(size, self.crop)
+        gen = self._worker_generator()
+        top = int(torch.randint(0, size[0] - h + 1, (1,), generator=gen))
+        left = int(torch.randint(0, size[1] - w + 1, (1,), generator=gen))
+        return top, left
+
+    def _worker_generator(self) -> torch.Generator | None:
+        """``self.generator``, decorrelated per DataLoader worker (see the class notes)."""
+        if self.generator is None:
+            return None
+        info = torch.utils.data.get_worker_info()
+        if info is None:
+            return self.generator
+        if self._worker_gen is None or self._worker_gen[0] != info.id:
+            gen = torch.Generator().manual_seed(self.generator.initial_seed() + info.id)
+            self._worker_gen = (info.id, gen)
+        return self._worker_gen[1]
+
+    def __getitem__(self, index: int) -> dict[str, Any]:
+        n = len(self)
+        if not -n <= index < n:
+            raise IndexError(f"index: expected -{n} <= index < {n}, got {index}")
+        j, t = (int(x) for x in self._index[index])
+        T = int(self.episode_lengths[j])
+        off = int(self._offsets[j])
+        obs_t = np.clip(np.arange(t - self.obs_steps + 1, t + 1), 0, T - 1)
+        act_raw = np.arange(t, t + self.action_steps)
+        act_t = np.minimum(act_raw, T - 1)
+        is_pad = act_raw > T - 1
+
+        ep = self.episodes[j]
+        cameras = {}
+        for c in self.camera_names:
+            frames = self.episodes_dataset.read_rgb(ep, c, obs_t)  # [To, H, W, 3]
+            if self.resize is not None:
+                frames = resize_image(frames, self.resize)
+            K = self._cam_params[c]["intrinsics"][off + obs_t]
+            if self.crop is not None:
+                top, left = self._crop_offsets(frames.shape[1:3])
+                frames = frames[:, top : top + self.crop[0], left : left + self.crop[1]]
+                K = crop_intrinsics(K, top, left)
+            cameras[c] = {
+                "rgb": torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 3, 1, 2))),
+                "intrinsics": torch.from_numpy(K.astype(np.float32)),
+                "extrinsics": torch.from_numpy(self._cam_params[c]["extrinsics"][off + obs_t].astype(np.float32)),
+                "distortion": torch.from_numpy(self._cam_params[c]["distortion"][off + obs_t].astype(np.float32)),
+            }
+        robots = {
+            a: {k: torch.from_numpy(v[off + obs_t].astype(np.float32)) for k, v in f.items()}
+            for a, f in self._low["robots"].items()
+        }
+        actions = {
+            a: {k: torch.from_numpy(v[off + act_t].astype(np.float32)) for k, v in f.items()}
+            for a, f in self._low["actions"].items()
+        }
+        return {
+            "obs": {"cameras": cameras, "robots": robots},
+            "action": actions,
+            "action_is_pad": torch.from_numpy(is_pad),
+        }
