@@ -11,6 +11,12 @@ Run from the repository root::
 
     PYTHONPATH=. python benchmarks/gta_attention.py            # defaults: 2 threads, 64s+64v+64p, 8 heads
     PYTHONPATH=. python benchmarks/gta_attention.py --sizes 64 256 --repeats 5 --batch 8
+    PYTHONPATH=. python benchmarks/gta_attention.py --sizes --decoder-memory 256 1024   # only the cache part
+
+``--decoder-memory M ...`` also times ``--decoder-steps`` (default 10) inference passes of a
+:class:`~geotok.nn.GeometricTransformerDecoder` over the same memory tokens (the flow-matching
+sampler of RAVEN), once with the raw memory and once with ``decoder.prepare_memory(memory)``
+computed once, and prints the speed-up of the cache.
 """
 
 from __future__ import annotations
@@ -25,7 +31,7 @@ from torch import nn
 
 from geotok.features import FeatureType
 from geotok.groups import SE3
-from geotok.nn import GTAttention
+from geotok.nn import GeometricTransformerDecoder, GTAttention
 from geotok.tokens import GeometricTokens
 
 
@@ -60,7 +66,13 @@ def _time(fn) -> tuple[float, float]:
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--sizes", type=int, nargs="+", default=[64, 256, 1024], help="token counts N")
+    parser.add_argument("--sizes", type=int, nargs="*", default=[64, 256, 1024], help="token counts N")
+    parser.add_argument(
+        "--decoder-memory", type=int, nargs="*", default=[], help="memory sizes for the decoder cache timing"
+    )
+    parser.add_argument("--decoder-steps", type=int, default=10, help="decoder passes per sample (cache timing)")
+    parser.add_argument("--decoder-tokens", type=int, default=16, help="decoded tokens (cache timing)")
+    parser.add_argument("--decoder-layers", type=int, default=4, help="decoder blocks (cache timing)")
     parser.add_argument("--batch", type=int, default=16, help="batch size B")
     parser.add_argument("--feature-type", default="64s+64v+64p", help="token feature type")
     parser.add_argument("--heads", type=int, default=8)
@@ -125,6 +137,49 @@ def main() -> None:
         cp, cg = (statistics.median(t[1] for t in ts) for ts in (t_plain, t_gta))
         row = [f"{n}", f"{mp * 1e3:.1f}", f"{mg * 1e3:.1f}", f"{mg / mp:.2f}", f"{cp * 1e3:.1f}", f"{cg * 1e3:.1f}"]
         row.append(f"{cg / cp:.2f}")
+        print(" ".join(f"{v:>{w}}" for v, w in zip(row, widths)), flush=True)
+    if args.decoder_memory:
+        decoder_cache(args, ft, dtype)
+
+
+def decoder_cache(args: argparse.Namespace, ft: FeatureType, dtype: torch.dtype) -> None:
+    """``decoder-steps`` no-grad decoder passes: raw memory every pass vs ``prepare_memory`` once."""
+    dec = GeometricTransformerDecoder(ft, args.decoder_layers, num_heads=args.heads, hidden_dim=2 * ft.dim)
+    dec = dec.to(dtype).eval()
+    b, n, steps = args.batch, args.decoder_tokens, args.decoder_steps
+    print(
+        f"decoder cache: {args.decoder_layers} blocks, {n} decoded tokens, {steps} passes per sample, "
+        f"inference (no grad), median of {args.repeats}"
+    )
+    header = ["M", "raw ms", "cached ms", "speed-up"]
+    widths = [6, 10, 10, 9]
+    print(" ".join(f"{h:>{w}}" for h, w in zip(header, widths)))
+    for m in args.decoder_memory:
+        poses = SE3.random((b, m), translation_scale=args.translation_scale, dtype=dtype)
+        memory = GeometricTokens(torch.randn(b, m, ft.dim, dtype=dtype), poses, ft, torch.rand(b, m) > 0.1)
+        tok_poses = SE3.random((b, 1), translation_scale=args.translation_scale, dtype=dtype).expand(b, n)
+        tokens = GeometricTokens(torch.randn(b, n, ft.dim, dtype=dtype), tok_poses, ft)
+
+        @torch.no_grad()
+        def raw() -> None:
+            for _ in range(steps):
+                dec(tokens, memory)
+
+        @torch.no_grad()
+        def cached() -> None:
+            cache = dec.prepare_memory(memory)
+            for _ in range(steps):
+                dec(tokens, cache)
+
+        for _ in range(args.warmup):
+            raw()
+            cached()
+        t_raw, t_cached = [], []
+        for _ in range(args.repeats):
+            t_raw.append(_time(raw)[0])
+            t_cached.append(_time(cached)[0])
+        mr, mc = statistics.median(t_raw), statistics.median(t_cached)
+        row = [f"{m}", f"{mr * 1e3:.1f}", f"{mc * 1e3:.1f}", f"{mr / mc:.2f}"]
         print(" ".join(f"{v:>{w}}" for v, w in zip(row, widths)), flush=True)
 
 

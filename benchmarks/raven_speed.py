@@ -7,8 +7,10 @@ For each preset (``cpu-small``, ``paper``), one process measures on a synthetic 
   reduces the paper preset's 64 on a CPU, and says so);
 - the inference latency of one chunk for one observation: encoder once, 10 flow-matching steps of
   the decoder, unnormalization, i.e. ``RavenModel.sample``;
-- as the in-process baseline, the backbone alone on the same four frames (what any image policy
-  pays), printed as the ratio chunk / backbone.
+- as in-process baselines, the backbone alone on the same four frames (what any image policy
+  pays), printed as the ratio chunk / backbone, and the same chunk without the decoder's
+  cross-attention key/value cache (``cache_memory=False``: the scene's keys and values are
+  projected and folded in every flow step instead of once), printed as the ratio cached / uncached.
 
 Then the peak resident memory of a real ``cpu-small`` training run (``examples/raven/train.py`` on a
 synthetic dataset, in a subprocess, ``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss``).
@@ -90,13 +92,15 @@ def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.dev
     images = torch.cat([obs["cameras"][c]["rgb"].flatten(0, 1) for c in cfg.model.cameras], 0)
     with torch.inference_mode():
         t_chunk = median_time(lambda: model.sample(obs), repeats, 2, device)
+        t_nocache = median_time(lambda: model.sample(obs, cache_memory=False), repeats, 2, device)
         t_backbone = median_time(lambda: model.encoder.backbone(images), repeats, 2, device)
-        cpu_chunk = None
+        cpu_chunk = cpu_nocache = None
         if device.type == "cpu" and torch.get_num_threads() == 1:
             cpu_chunk = median_time(lambda: model.sample(obs), repeats, 0, device, cpu_time=True)
+            cpu_nocache = median_time(lambda: model.sample(obs, cache_memory=False), repeats, 0, device, cpu_time=True)
     params = sum(p.numel() for p in model.parameters()) / 1e6
     return {"preset": name, "params": params, "batch": batch_size, "train": t_train, "chunk": t_chunk,
-            "backbone": t_backbone, "cpu_chunk": cpu_chunk}
+            "nocache": t_nocache, "backbone": t_backbone, "cpu_chunk": cpu_chunk, "cpu_nocache": cpu_nocache}
 
 
 def training_peak_memory(dataset: Path, steps: int, threads: int) -> float:
@@ -136,16 +140,18 @@ def main(argv: list[str] | None = None) -> None:
     print(f"RAVEN speed on {device} ({torch.get_num_threads()} threads, load average {load:.1f} on "
           f"{os.cpu_count()} CPUs); two cameras 84x84 -> 76x76, To=2, Ta=16, 10 flow steps")
     print(f"{'preset':10} {'params (M)':>10} {'batch':>5} {'train step (s)':>14} {'chunk (ms)':>10} "
-          f"{'backbone (ms)':>13} {'chunk/backbone':>14}")
+          f"{'no cache (ms)':>13} {'cached/uncached':>15} {'backbone (ms)':>13} {'chunk/backbone':>14}")
     for r in rows:
         print(f"{r['preset']:10} {r['params']:10.2f} {r['batch']:5d} {r['train']:14.3f} {1e3 * r['chunk']:10.1f} "
+              f"{1e3 * r['nocache']:13.1f} {r['chunk'] / r['nocache']:15.2f} "
               f"{1e3 * r['backbone']:13.1f} {r['chunk'] / r['backbone']:14.2f}")
     if device.type == "cpu" and paper_batch < 64:
         print(f"(paper preset trained at batch {paper_batch} here, not the paper's 64: a GPU job)")
     for r in rows:
         if r["cpu_chunk"] is not None:
-            print(f"{r['preset']}: one chunk uses {1e3 * r['cpu_chunk']:.1f} ms of CPU time (1 thread; wall time "
-                  f"above is larger when other jobs share the CPU)")
+            print(f"{r['preset']}: one chunk uses {1e3 * r['cpu_chunk']:.1f} ms of CPU time, {1e3 * r['cpu_nocache']:.1f} ms "
+                  f"without the key/value cache (ratio {r['cpu_chunk'] / r['cpu_nocache']:.2f}; 1 thread; wall times "
+                  f"above are larger when other jobs share the CPU)")
     small = rows[0]
     best = min(small["chunk"], small["cpu_chunk"] or small["chunk"])
     print(f"cpu-small inference {1e3 * small['chunk']:.1f} ms wall / {1e3 * best:.1f} ms best per chunk "

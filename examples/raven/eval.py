@@ -19,6 +19,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from raven.atomic import atomic_write_text  # noqa: E402
 from raven.eval.rollout import EvalSettings, evaluate  # noqa: E402
 from raven.eval.stats import SuccessRate  # noqa: E402
 
@@ -64,16 +65,6 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalSettings, Path]:
     return settings, out
 
 
-def write_json_atomic(path: Path, payload: dict) -> None:
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "w") as f:
-        json.dump(payload, f, indent=2)
-        f.flush()
-        os.fsync(f.fileno())
-    os.replace(tmp, path)
-
-
 def main(argv: list[str] | None = None) -> dict:
     settings, out = parse_args(argv)
     results = evaluate(settings, progress=getattr(settings, "progress", True))
@@ -83,7 +74,7 @@ def main(argv: list[str] | None = None) -> dict:
         "success_rate": rate.to_dict(),
         "episodes": [asdict(r) for r in results],
     }
-    write_json_atomic(out / "result.json", payload)
+    atomic_write_text(out / "result.json", json.dumps(payload, indent=2))
     print(f"{settings.task}: success {rate}  -> {out / 'result.json'}")
     return payload
 

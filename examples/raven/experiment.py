@@ -31,6 +31,7 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
+from raven.atomic import atomic_write_text  # noqa: E402
 from raven.eval.stats import SuccessRate  # noqa: E402
 
 CONDITIONS = ("nominal", "viewpoint", "world-frame")
@@ -88,12 +89,6 @@ def evaluate(args: argparse.Namespace, run_dir: Path, task: str, condition: str)
             cmd.append("--world-frame")
         run(cmd, args.out / "logs" / f"eval-{run_dir.name}-{condition}.log")
     return json.loads((out / "result.json").read_text())
-
-
-def write_atomic(path: Path, text: str) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
 
 
 def table(results: dict[Cell, SuccessRate], args: argparse.Namespace) -> str:
@@ -171,8 +166,8 @@ def main(argv: list[str] | None = None) -> None:
                     print(f"{task} {demos} demos {policy} {condition}: {results[Cell(task, demos, policy, condition)]}", flush=True)
         markdown = table(results, args)
         args.out.mkdir(parents=True, exist_ok=True)
-        write_atomic(args.out / "results.md", markdown)
-        write_atomic(args.out / "results.json", json.dumps(
+        atomic_write_text(args.out / "results.md", markdown)
+        atomic_write_text(args.out / "results.json", json.dumps(
             [{"task": c.task, "demos": c.demos, "policy": c.policy, "condition": c.condition, **r.to_dict()} for c, r in results.items()], indent=2))
         plot(results, args, args.out / "results.png")
     print(table(results, args))

@@ -1,6 +1,7 @@
 """Equivariant layers on geometric tokens: Geometric Transform Attention and the SE(3) transformer.
 
-* :class:`GTAttention`: multi-head Geometric Transform Attention (self- and cross-attention).
+* :class:`GTAttention`: multi-head Geometric Transform Attention (self- and cross-attention);
+  :class:`GTAKeyCache` / :class:`DecoderMemoryCache`: keys/values of memory tokens prepared once.
 * :class:`GeometricFeedForward`, :class:`GeometricLayerNorm`: token-wise layers on canonical features.
 * :class:`GeometricTransformerEncoderLayer`, :class:`GeometricTransformerEncoder`,
   :class:`GeometricTransformerDecoderLayer`, :class:`GeometricTransformerDecoder`: pre-norm blocks and stacks.
@@ -14,12 +15,13 @@ All are plain :class:`torch.nn.Module` objects that compose with ordinary PyTorc
 from __future__ import annotations
 
 from geotok.nn import functional
-from geotok.nn.attention import GTAttention
+from geotok.nn.attention import GTAKeyCache, GTAttention
 from geotok.nn.embedding import SinusoidalTimeEmbedding
 from geotok.nn.feedforward import GeometricFeedForward
 from geotok.nn.norm import GeometricLayerNorm
 from geotok.nn.pooling import GlobalPool
 from geotok.nn.transformer import (
+    DecoderMemoryCache,
     GeometricTransformerDecoder,
     GeometricTransformerDecoderLayer,
     GeometricTransformerEncoder,
@@ -28,12 +30,14 @@ from geotok.nn.transformer import (
 
 __all__ = [
     "GTAttention",
+    "GTAKeyCache",
     "GeometricFeedForward",
     "GeometricLayerNorm",
     "GeometricTransformerEncoderLayer",
     "GeometricTransformerEncoder",
     "GeometricTransformerDecoderLayer",
     "GeometricTransformerDecoder",
+    "DecoderMemoryCache",
     "GlobalPool",
     "SinusoidalTimeEmbedding",
     "functional",

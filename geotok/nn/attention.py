@@ -11,7 +11,7 @@ from geotok.features import FeatureType
 from geotok.nn import functional as GF
 from geotok.tokens import GeometricTokens
 
-__all__ = ["GTAttention", "as_feature_type"]
+__all__ = ["GTAttention", "GTAKeyCache", "as_feature_type"]
 
 
 def as_feature_type(value: FeatureType | str, name: str) -> FeatureType:
@@ -30,6 +30,51 @@ def check_tokens(tokens: object, name: str, feature_type: FeatureType) -> Geomet
     if tokens.feature_type != feature_type:
         raise ValueError(f"{name}: expected feature type {str(feature_type)!r}, got {str(tokens.feature_type)!r}")
     return tokens
+
+
+class GTAKeyCache:
+    """Keys and values of one token set, prepared once by :meth:`GTAttention.precompute_keys`.
+
+    Pass it as ``keys`` to the same module's :meth:`GTAttention.forward` as often as needed (any
+    queries with the same batch shape); the result equals attending to the raw key tokens. It
+    holds the projected, world-frame, folded keys and values (``(B, H, Nk, width)`` each, see
+    :class:`geotok.nn.functional.FoldedKeys`) and remembers the module and the versions of its key
+    and value weights: using it with another module, or after the weights changed in place (an
+    optimizer step), raises ``ValueError``. Gradients flow to the key tokens and the key/value
+    weights through every use, as with raw keys.
+
+    Attributes:
+        folded: the :class:`~geotok.nn.functional.FoldedKeys`.
+        batch_shape: batch shape of the key tokens.
+        num_tokens: ``Nk``.
+    """
+
+    def __init__(self, folded: GF.FoldedKeys, owner: "GTAttention", batch_shape: torch.Size) -> None:
+        self.folded = folded
+        self.batch_shape = torch.Size(batch_shape)
+        self._owner_id = id(owner)
+        self._versions = owner._key_weight_versions()
+
+    @property
+    def num_tokens(self) -> int:
+        return self.folded.num_tokens
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.folded.dtype
+
+    def check(self, owner: "GTAttention") -> None:
+        """Raise ``ValueError`` unless this cache was made by ``owner`` with its current weights."""
+        if self._owner_id != id(owner):
+            raise ValueError("keys: this GTAKeyCache was made by another GTAttention module")
+        if self._versions != owner._key_weight_versions():
+            raise ValueError(
+                "keys: the GTAKeyCache is stale (the key/value weights changed since precompute_keys); "
+                "call precompute_keys again"
+            )
+
+    def __repr__(self) -> str:
+        return f"GTAKeyCache(batch_shape={tuple(self.batch_shape)}, num_tokens={self.num_tokens}, dtype={self.dtype})"
 
 
 class GTAttention(nn.Module):
@@ -133,14 +178,54 @@ class GTAttention(nn.Module):
             f"point_similarity={self.point_similarity!r}, dropout={self.dropout}"
         )
 
+    def _key_weight_versions(self) -> tuple[tuple[int, int], ...]:
+        params = (self.k_proj.weight, self.k_proj.bias, self.v_proj.weight, self.v_proj.bias)
+        return tuple((id(p), p._version) for p in params if p is not None)
+
+    def precompute_keys(self, keys: GeometricTokens) -> GTAKeyCache:
+        """Project and fold the keys/values of ``keys`` once, for repeated cross-attention.
+
+        ``attn(queries, attn.precompute_keys(memory))`` equals ``attn(queries, memory)``; reuse the
+        cache while the memory tokens and the weights stay the same (e.g. over the integration
+        steps of a flow-matching sampler, typically under :func:`torch.no_grad`).
+
+        Args:
+            keys: tokens ``(..., Nk)`` of ``key_type``.
+
+        Returns:
+            A :class:`GTAKeyCache` for this module.
+        """
+        check_tokens(keys, "keys", self.key_type)
+        lead = tuple(keys.batch_shape)
+        bsz, n = math.prod(lead), keys.num_tokens
+        folded = GF.gta_fold_keys(
+            keys.features.reshape(bsz, n, keys.features.shape[-1]),
+            keys.poses.rotation.reshape(bsz, n, 3, 3),
+            keys.poses.translation.reshape(bsz, n, 3),
+            self.head_type,
+            self.num_heads,
+            self.k_proj.weight,
+            self.k_proj.bias,
+            self.v_proj.weight,
+            self.v_proj.bias,
+            point_similarity=self.point_similarity,
+            key_mask=None if keys.mask is None else keys.mask.reshape(bsz, n),
+        )
+        return GTAKeyCache(folded, self, keys.batch_shape)
+
     def forward(
-        self, queries: GeometricTokens, keys: GeometricTokens | None = None, *, causal: bool = False
+        self,
+        queries: GeometricTokens,
+        keys: GeometricTokens | GTAKeyCache | None = None,
+        *,
+        causal: bool = False,
     ) -> GeometricTokens:
         """Attend from ``queries`` to ``keys`` (self-attention when ``keys`` is ``None``).
 
         Args:
             queries: tokens ``(..., Nq)`` of ``query_type``.
-            keys: tokens ``(..., Nk)`` of ``key_type`` with the queries' batch shape, or ``None``.
+            keys: tokens ``(..., Nk)`` of ``key_type`` with the queries' batch shape, a
+                :class:`GTAKeyCache` from :meth:`precompute_keys`, or ``None``.
             causal: query ``i`` attends to keys ``0..i`` only (requires ``Nq == Nk``).
 
         Returns:
@@ -148,6 +233,8 @@ class GTAttention(nn.Module):
             queries and of queries that see no valid key are zero.
         """
         check_tokens(queries, "queries", self.query_type)
+        if isinstance(keys, GTAKeyCache):
+            return self._forward_cached(queries, keys, causal)
         if keys is None:
             if self.key_type != self.query_type:
                 raise ValueError(
@@ -210,5 +297,45 @@ class GTAttention(nn.Module):
             key_mask=mk,
             causal=causal,
             dropout_p=self.dropout if self.training else 0.0,
+        ).reshape(*lead, nq, self.output_type.dim)
+        return queries.with_features(out, self.output_type)
+
+    def _forward_cached(self, queries: GeometricTokens, cache: GTAKeyCache, causal: bool) -> GeometricTokens:
+        cache.check(self)
+        if cache.batch_shape != queries.batch_shape:
+            raise ValueError(
+                f"keys: expected a cache of batch shape {tuple(queries.batch_shape)} like the queries, "
+                f"got {tuple(cache.batch_shape)}"
+            )
+        if cache.dtype != queries.dtype:
+            raise ValueError(f"keys: expected dtype {queries.dtype} like the queries, got {cache.dtype}")
+        nq = queries.num_tokens
+        if causal and nq != cache.num_tokens:
+            raise ValueError(f"causal: expected as many queries as keys, got {nq} and {cache.num_tokens}")
+        lead = tuple(queries.batch_shape)
+        bsz = math.prod(lead)
+        out = GF.gta_multi_head_attention(
+            queries.features.reshape(bsz, nq, queries.features.shape[-1]),
+            None,
+            queries.poses.rotation.reshape(bsz, nq, 3, 3),
+            queries.poses.translation.reshape(bsz, nq, 3),
+            None,
+            None,
+            self.head_type,
+            self.num_heads,
+            self.q_proj.weight,
+            self.q_proj.bias,
+            None,
+            None,
+            None,
+            None,
+            self.out_proj.weight,
+            self.out_proj.bias,
+            point_similarity=self.point_similarity,
+            distance_scale=self.log_distance_scale.to(queries.dtype).exp(),
+            query_mask=None if queries.mask is None else queries.mask.reshape(bsz, nq),
+            causal=causal,
+            dropout_p=self.dropout if self.training else 0.0,
+            folded_keys=cache.folded,
         ).reshape(*lead, nq, self.output_type.dim)
         return queries.with_features(out, self.output_type)

@@ -30,6 +30,7 @@ is built here.
 from __future__ import annotations
 
 import math
+from dataclasses import dataclass
 from typing import Protocol
 
 import torch
@@ -51,6 +52,8 @@ __all__ = [
     "attention_mask",
     "gta_attention",
     "gta_multi_head_attention",
+    "gta_fold_keys",
+    "FoldedKeys",
     "POINT_SIMILARITIES",
 ]
 
@@ -508,6 +511,219 @@ def _act_inverse(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int
     return torch.bmm(x, wig[int(kind[1:])])
 
 
+@dataclass(frozen=True, eq=False)
+class FoldedKeys:
+    """Keys and values of one token set, projected, moved to the world and laid out for SDPA.
+
+    Made by :func:`gta_fold_keys` (or :meth:`geotok.nn.GTAttention.precompute_keys`) and accepted by
+    :func:`gta_multi_head_attention` in place of raw key tokens, so that memory tokens attended to
+    many times (e.g. the encoder tokens across the steps of a flow-matching sampler) are projected
+    and folded once.
+
+    Attributes:
+        key: ``(B, H, Nk, width)`` folded global-frame keys (distance channel and zero padding included).
+        value: ``(B, H, Nk, width)`` global-frame values, zero-padded.
+        mask: ``(B, Nk)`` bool key mask (``True`` = valid) or ``None``.
+        reference: ``(B, 1, 3)`` common translation subtracted from every position before folding
+            (the masked mean key position, ``"distance"`` with point channels only), or ``None``.
+        point_similarity: ``"distance"`` or ``"dot"``.
+    """
+
+    key: Tensor
+    value: Tensor
+    mask: Tensor | None
+    reference: Tensor | None
+    point_similarity: str
+
+    @property
+    def batch_size(self) -> int:
+        """``B``."""
+        return int(self.key.shape[0])
+
+    @property
+    def num_tokens(self) -> int:
+        """``Nk``."""
+        return int(self.key.shape[2])
+
+    @property
+    def dtype(self) -> torch.dtype:
+        return self.key.dtype
+
+    def detach(self) -> "FoldedKeys":
+        """The same keys cut from the autograd graph."""
+        return FoldedKeys(self.key.detach(), self.value.detach(), self.mask, self.reference, self.point_similarity)
+
+
+def _sanitize(
+    x: Tensor, rot: Tensor, trans: Tensor, mask: Tensor | None
+) -> tuple[Tensor, Tensor, Tensor]:
+    """Masked tokens may hold anything (NaN, huge poses): zero features, identity poses before any arithmetic."""
+    if mask is None:
+        return x, rot, trans
+    zero = torch.zeros((), dtype=x.dtype, device=x.device)
+    m3 = mask[..., None]
+    eye = torch.eye(3, dtype=rot.dtype, device=rot.device)
+    return torch.where(m3, x, zero), torch.where(m3[..., None], rot, eye), torch.where(m3, trans, zero)
+
+
+def _flat_wigner(rot: Tensor, head_type: HeadTypeLike) -> dict[int, Tensor]:
+    m = rot.shape[0] * rot.shape[1]
+    return {l: d.reshape(m, 2 * l + 1, 2 * l + 1) for l, d in _irreps_wigner(rot, head_type).items()}
+
+
+def _sizes(head_type: HeadTypeLike) -> tuple[list[tuple[str, int, int, int]], list[int]]:
+    kinds = _kinds(head_type)
+    sizes = [count * comp for _, _, count, comp in kinds]
+    if sum(sizes) != head_type.dim:
+        raise ValueError(f"head_type: its parts do not add up to its dim {head_type.dim}")
+    return kinds, sizes
+
+
+def _project(
+    x: Tensor,
+    weights: list[Tensor],
+    biases: list[Tensor | None],
+    frames: tuple[Tensor, Tensor],
+    wig: dict[int, Tensor],
+    heads: int,
+    kinds: list[tuple[str, int, int, int]],
+    sizes: list[int],
+) -> list[list[Tensor]]:
+    """Kind-major projection of ``len(weights)`` stacked maps, moved to the world.
+
+    Returns ``out[copy][kind]``, each ``(M, H, channels of that kind)``.
+    """
+    copies = len(weights)
+    cin = weights[0].shape[-1]
+    dh = sum(sizes)
+    # kind-major rows (kind, copy, head, channel) by split + cat: their gradients are a cat and
+    # views (no scatter, no zero-filled slice gradients); two weight-sized copies in all
+    w_split = [w.view(heads, dh, cin).split(sizes, dim=1) for w in weights]
+    w_all = torch.cat([torch.cat([ws[k] for ws in w_split]).view(-1, cin) for k in range(len(sizes))])
+    b_all = None
+    if biases[0] is not None:
+        b_split = [bias.view(heads, dh).split(sizes, dim=1) for bias in biases]  # type: ignore[union-attr]
+        b_all = torch.cat([torch.cat([bs[k] for bs in b_split]).view(-1) for k in range(len(sizes))])
+    y = F.linear(x.reshape(-1, cin), w_all, b_all)  # (M, copies * H * dh), kind-major
+    m = y.shape[0]
+    out: list[list[Tensor]] = [[] for _ in range(copies)]
+    # split (not slice): autograd joins the gradients with one cat instead of zero-filled copies
+    for (kind, _, count, comp), w, block in zip(kinds, sizes, y.split([copies * heads * w for w in sizes], dim=1)):
+        if kind != "s":
+            block = _act(kind, block.reshape(m, copies * heads * count, comp), *frames, wig)
+        block = block.reshape(m, copies, heads, w)
+        for c, t in enumerate(block.unbind(dim=1) if copies > 1 else (block[:, 0],)):
+            out[c].append(t)
+    return out
+
+
+def _assemble(parts: list[Tensor], width: int, extra: Tensor | None = None) -> Tensor:
+    """Concatenate ``(M, H, w_i)`` parts, an optional ``(M, H, 1)`` extra channel and zero padding.
+
+    The extra channel and the padding are joined first (a small tensor), so the big concatenation
+    sees fewer, wider pieces per row. No copy for one part that already has the width.
+    """
+    used = sum(p.shape[-1] for p in parts) + (0 if extra is None else 1)
+    ref = parts[0]
+    tail = None
+    if used < width:
+        tail = torch.zeros((), dtype=ref.dtype, device=ref.device).expand(*ref.shape[:-1], width - used)
+        if extra is not None:
+            tail = torch.cat([extra, tail], dim=-1)
+    elif extra is not None:
+        tail = extra
+    if tail is not None:
+        parts = parts + [tail]
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+def _fold_query_parts(parts: list[Tensor], p_kind: int | None, gamma: Tensor | None, width: int) -> Tensor:
+    """Query parts -> SDPA queries ``(M, H, width)``: ``2 gamma P`` and a ``-gamma`` channel (distance)."""
+    extra = None
+    if gamma is not None and p_kind is not None:
+        parts = list(parts)
+        parts[p_kind] = parts[p_kind] * (2.0 * gamma)[:, None]
+        m, heads = parts[0].shape[:2]
+        extra = (-gamma)[:, None].expand(m, heads, 1)
+    return _assemble(parts, width, extra)
+
+
+def _fold_key_parts(parts: list[Tensor], p_kind: int | None, distance: bool, width: int) -> Tensor:
+    """Key parts -> SDPA keys ``(M, H, width)``: a ``sum_c |P_c|^2`` channel (distance)."""
+    extra = None
+    if distance and p_kind is not None:
+        extra = parts[p_kind].square().sum(dim=-1, keepdim=True)
+    return _assemble(parts, width, extra)
+
+
+def _point_kind(kinds: list[tuple[str, int, int, int]]) -> int | None:
+    return next((i for i, kd in enumerate(kinds) if kd[0] == "p"), None)
+
+
+def _check_similarity(point_similarity: str) -> None:
+    if point_similarity not in POINT_SIMILARITIES:
+        raise ValueError(f"point_similarity: expected one of {POINT_SIMILARITIES}, got {point_similarity!r}")
+
+
+def gta_fold_keys(
+    key_features: Tensor,
+    key_rotation: Tensor,
+    key_translation: Tensor,
+    head_type: HeadTypeLike,
+    num_heads: int,
+    k_weight: Tensor,
+    k_bias: Tensor | None,
+    v_weight: Tensor,
+    v_bias: Tensor | None,
+    *,
+    point_similarity: str = "distance",
+    key_mask: Tensor | None = None,
+) -> FoldedKeys:
+    """Project, move to the world and fold the keys and values of a token set once.
+
+    The result can be passed as ``folded_keys`` to :func:`gta_multi_head_attention` any number of
+    times (with any queries of the same batch); the outputs are those of passing the raw key tokens.
+
+    Args:
+        key_features: ``(B, Nk, Ck)`` canonical key-token features.
+        key_rotation, key_translation: ``(B, Nk, 3, 3)``, ``(B, Nk, 3)``.
+        head_type, num_heads, k_weight, k_bias, v_weight, v_bias, point_similarity: as in
+            :func:`gta_multi_head_attention`.
+        key_mask: ``(B, Nk)`` bool, ``True`` = valid key; masked keys may hold anything.
+
+    Returns:
+        :class:`FoldedKeys`.
+    """
+    _check_similarity(point_similarity)
+    if key_features.dim() != 3:
+        raise ValueError(f"key_features: expected shape (B, N, C), got {tuple(key_features.shape)}")
+    b, nk, _ = key_features.shape
+    if key_rotation.shape != (b, nk, 3, 3) or key_translation.shape != (b, nk, 3):
+        raise ValueError(
+            f"key_rotation, key_translation: expected shapes {(b, nk, 3, 3)} and {(b, nk, 3)}, got "
+            f"{tuple(key_rotation.shape)} and {tuple(key_translation.shape)}"
+        )
+    if key_mask is not None and (key_mask.dtype != torch.bool or key_mask.shape != (b, nk)):
+        raise ValueError(f"key_mask: expected a bool tensor of shape {(b, nk)}, got {key_mask.dtype} {tuple(key_mask.shape)}")
+    heads = num_heads
+    kinds, sizes = _sizes(head_type)
+    distance = point_similarity == "distance" and head_type.points > 0
+    xk, rk, tk = _sanitize(key_features, key_rotation, key_translation, key_mask)
+    ref = None
+    if distance:  # a common translation is a group action: exact, and keeps float32 digits
+        ref = masked_mean_translation(tk, key_mask).detach()[:, None, :]
+        tk = tk - ref
+    frames = rk.reshape(b * nk, 3, 3), tk.reshape(b * nk, 3)
+    width = folded_width(head_type, point_similarity)
+    p_kind = _point_kind(kinds)
+    k_parts, v_parts = _project(
+        xk, [k_weight, v_weight], [k_bias, v_bias], frames, _flat_wigner(rk, head_type), heads, kinds, sizes
+    )
+    kf = _fold_key_parts(k_parts, p_kind, distance, width).view(b, nk, heads, width).transpose(1, 2)
+    vf = _assemble(v_parts, width).view(b, nk, heads, width).transpose(1, 2)
+    return FoldedKeys(kf, vf, key_mask, ref, point_similarity)
+
+
 def gta_multi_head_attention(
     query_features: Tensor,
     key_features: Tensor | None,
@@ -519,9 +735,9 @@ def gta_multi_head_attention(
     num_heads: int,
     q_weight: Tensor,
     q_bias: Tensor | None,
-    k_weight: Tensor,
+    k_weight: Tensor | None,
     k_bias: Tensor | None,
-    v_weight: Tensor,
+    v_weight: Tensor | None,
     v_bias: Tensor | None,
     out_weight: Tensor,
     out_bias: Tensor | None,
@@ -532,6 +748,7 @@ def gta_multi_head_attention(
     key_mask: Tensor | None = None,
     causal: bool = False,
     dropout_p: float = 0.0,
+    folded_keys: FoldedKeys | None = None,
 ) -> Tensor:
     r"""Multi-head GTA from token features to output features in one pass (what :class:`GTAttention` runs).
 
@@ -546,132 +763,92 @@ def gta_multi_head_attention(
     Args:
         query_features: ``(B, Nq, Cq)`` canonical query-token features.
         key_features: ``(B, Nk, Ck)`` canonical key-token features, or ``None`` for self-attention
-            (then the key poses and mask are the queries').
+            (then the key poses and mask are the queries') or when ``folded_keys`` is given.
         query_rotation, query_translation: ``(B, Nq, 3, 3)``, ``(B, Nq, 3)``.
         key_rotation, key_translation: ``(B, Nk, 3, 3)``, ``(B, Nk, 3)`` (``None`` in self-attention).
         head_type: per-head feature type; ``dh = head_type.dim``.
         num_heads: ``H``.
-        q_weight, k_weight, v_weight: ``(H*dh, C)`` projections, rows laid out ``(H, dh)``; biases ``(H*dh,)``.
+        q_weight, k_weight, v_weight: ``(H*dh, C)`` projections, rows laid out ``(H, dh)``; biases ``(H*dh,)``
+            (``k_*`` and ``v_*`` are unused with ``folded_keys``).
         out_weight: ``(C_out, H*dh)``, columns laid out ``(H, dh)``; out_bias ``(C_out,)``.
         point_similarity, distance_scale, key_mask, causal, dropout_p: as in :func:`gta_attention`.
-        query_mask: ``(B, Nq)`` bool; outputs of masked queries are zero.
+        query_mask: ``(B, Nq)`` bool; outputs of masked queries are zero, their features and poses
+            may hold anything.
+        folded_keys: keys and values prepared by :func:`gta_fold_keys` (cross-attention; then
+            ``key_features``, the key poses and ``key_mask`` must be ``None``).
 
     Returns:
         ``(B, Nq, C_out)``; rows of masked queries and of queries that see no valid key are zero.
     """
-    if point_similarity not in POINT_SIMILARITIES:
-        raise ValueError(f"point_similarity: expected one of {POINT_SIMILARITIES}, got {point_similarity!r}")
-    self_attn = key_features is None
+    _check_similarity(point_similarity)
     if query_features.dim() != 3:
         raise ValueError(f"query_features: expected shape (B, N, C), got {tuple(query_features.shape)}")
     b, nq, _ = query_features.shape
+    heads, dh = num_heads, head_type.dim
+    kinds, sizes = _sizes(head_type)
+    distance = point_similarity == "distance" and head_type.points > 0
+    width = folded_width(head_type, point_similarity)
+    p_kind = _point_kind(kinds)
+    gamma = _gamma(distance_scale, heads, query_features) if distance else None
+    self_attn = key_features is None and folded_keys is None
+
     if self_attn:
-        key_rotation, key_translation = query_rotation, query_translation
         if key_mask is None:
             key_mask = query_mask
-    elif key_rotation is None or key_translation is None:
-        raise ValueError("key_rotation, key_translation: expected tensors when key_features is given")
-    nk = nq if self_attn else key_features.shape[1]
+        xq, rq, tq = _sanitize(query_features, query_rotation, query_translation, key_mask)
+        if distance:  # a common translation is a group action: exact, and keeps float32 digits
+            tq = tq - masked_mean_translation(tq, key_mask).detach()[:, None, :]
+        fq = rq.reshape(b * nq, 3, 3), tq.reshape(b * nq, 3)
+        wq = _flat_wigner(rq, head_type)
+        q_parts, k_parts, v_parts = _project(
+            xq, [q_weight, k_weight, v_weight], [q_bias, k_bias, v_bias], fq, wq, heads, kinds, sizes  # type: ignore[list-item]
+        )
+        nk = nq
+        kf = _fold_key_parts(k_parts, p_kind, distance, width).view(b, nk, heads, width).transpose(1, 2)
+        vf = _assemble(v_parts, width).view(b, nk, heads, width).transpose(1, 2)
+    else:
+        if folded_keys is None:
+            if key_rotation is None or key_translation is None:
+                raise ValueError("key_rotation, key_translation: expected tensors when key_features is given")
+            folded_keys = gta_fold_keys(
+                key_features,  # type: ignore[arg-type]
+                key_rotation,
+                key_translation,
+                head_type,
+                heads,
+                k_weight,  # type: ignore[arg-type]
+                k_bias,
+                v_weight,  # type: ignore[arg-type]
+                v_bias,
+                point_similarity=point_similarity,
+                key_mask=key_mask,
+            )
+        else:
+            if not isinstance(folded_keys, FoldedKeys):
+                raise TypeError(f"folded_keys: expected FoldedKeys, got {type(folded_keys).__name__}")
+            if key_features is not None or key_rotation is not None or key_translation is not None or key_mask is not None:
+                raise ValueError("key_features, key_rotation, key_translation, key_mask: expected None with folded_keys")
+            if folded_keys.point_similarity != point_similarity:
+                raise ValueError(
+                    f"folded_keys: folded for point_similarity {folded_keys.point_similarity!r}, not {point_similarity!r}"
+                )
+            if folded_keys.key.shape[0] != b or folded_keys.key.shape[1] != heads or folded_keys.key.shape[3] != width:
+                raise ValueError(
+                    f"folded_keys: expected keys of shape ({b}, {heads}, Nk, {width}), got {tuple(folded_keys.key.shape)}"
+                )
+            if folded_keys.dtype != query_features.dtype:
+                raise ValueError(f"folded_keys: expected dtype {query_features.dtype}, got {folded_keys.dtype}")
+        kf, vf, key_mask = folded_keys.key, folded_keys.value, folded_keys.mask
+        nk = folded_keys.num_tokens
+        xq, rq, tq = _sanitize(query_features, query_rotation, query_translation, query_mask)
+        if folded_keys.reference is not None:
+            tq = tq - folded_keys.reference
+        fq = rq.reshape(b * nq, 3, 3), tq.reshape(b * nq, 3)
+        wq = _flat_wigner(rq, head_type)
+        (q_parts,) = _project(xq, [q_weight], [q_bias], fq, wq, heads, kinds, sizes)
     if causal and nq != nk:
         raise ValueError(f"causal: expected as many queries as keys, got {nq} and {nk}")
-    heads, dh = num_heads, head_type.dim
-    distance = point_similarity == "distance" and head_type.points > 0
-    zero = torch.zeros((), dtype=query_features.dtype, device=query_features.device)
-
-    # masked keys may hold anything: replace them by zeros/identity before any arithmetic
-    rq, tq = query_rotation, query_translation
-    rk, tk = key_rotation, key_translation
-    xq = query_features
-    xk = query_features if self_attn else key_features
-    if key_mask is not None:
-        eye = torch.eye(3, dtype=rk.dtype, device=rk.device)
-        km3 = key_mask[..., None]
-        xk = torch.where(km3, xk, zero)
-        rk = torch.where(km3[..., None], rk, eye)
-        tk = torch.where(km3, tk, zero)
-        if self_attn:
-            xq, rq, tq = xk, rk, tk
-    if distance:  # a common translation is a group action: exact, and keeps float32 digits
-        ref = masked_mean_translation(tk, key_mask).detach()[:, None, :]
-        tk = tk - ref
-        tq = tk if self_attn else tq - ref
-
-    fq = rq.reshape(b * nq, 3, 3), tq.reshape(b * nq, 3)
-    fk = rk.reshape(b * nk, 3, 3), tk.reshape(b * nk, 3)
-    wq = {l: d.reshape(b * nq, 2 * l + 1, 2 * l + 1) for l, d in _irreps_wigner(rq, head_type).items()}
-    wk = wq
-    if not self_attn:
-        wk = {l: d.reshape(b * nk, 2 * l + 1, 2 * l + 1) for l, d in _irreps_wigner(rk, head_type).items()}
-
-    width = folded_width(head_type, point_similarity)
-    gamma = _gamma(distance_scale, heads, xq)
-    kinds = _kinds(head_type)
-    sizes = [count * comp for _, _, count, comp in kinds]
-    if sum(sizes) != dh:
-        raise ValueError(f"head_type: its parts do not add up to its dim {dh}")
-
-    def project(x: Tensor, weights: list[Tensor], biases: list[Tensor | None], frames, wig) -> list[Tensor]:
-        """Kind-major projection of ``len(weights)`` stacked q/k/v maps, moved to the world.
-
-        Returns one tensor ``(M, copies, H, w)`` per kind.
-        """
-        copies = len(weights)
-        cin = weights[0].shape[-1]
-        # kind-major rows by split + cat (their gradients are a cat and views: no scatter, no zero-fill)
-        w4 = (weights[0][None] if copies == 1 else torch.stack(weights)).view(copies, heads, dh, cin)
-        w_all = torch.cat([blk.reshape(-1, cin) for blk in w4.split(sizes, dim=2)])
-        b_all = None
-        if biases[0] is not None:
-            b3 = (biases[0][None] if copies == 1 else torch.stack(biases))  # type: ignore[arg-type]
-            b3 = b3.view(copies, heads, dh)
-            b_all = torch.cat([blk.reshape(-1) for blk in b3.split(sizes, dim=2)])
-        y = F.linear(x.reshape(-1, x.shape[-1]), w_all, b_all)  # (M, copies * H * dh), kind-major
-        m = y.shape[0]
-        out = []
-        # split (not slice): autograd joins the gradients with one cat instead of zero-filled copies
-        for (kind, _, count, comp), w, block in zip(kinds, sizes, y.split([copies * heads * w for w in sizes], dim=1)):
-            if kind != "s":
-                block = _act(kind, block.reshape(m, copies * heads * count, comp), *frames, wig)
-            out.append(block.reshape(m, copies, heads, w))
-        return out
-
-    def fold(parts: list[Tensor], extra: Tensor | None) -> Tensor:
-        m, copies = parts[0].shape[:2]
-        if extra is not None:
-            parts = parts + [extra]
-        used = sum(p.shape[-1] for p in parts)
-        if used < width:
-            parts = parts + [zero.expand(m, copies, heads, width - used)]
-        return torch.cat(parts, dim=-1)  # (M, copies, H, width)
-
-    p_kind = next((i for i, kd in enumerate(kinds) if kd[0] == "p"), None)
-    neg_gamma = (-gamma)[:, None]  # (H, 1)
-    if self_attn:
-        parts = project(xq, [q_weight, k_weight, v_weight], [q_bias, k_bias, v_bias], fq, wq)
-        extra = None
-        if distance:
-            assert p_kind is not None
-            ones = torch.ones_like(gamma)
-            factor = torch.stack([2.0 * gamma, ones, ones])[:, :, None]  # (3, H, 1): 2 gamma on q's points
-            pts = parts[p_kind] * factor
-            parts[p_kind] = pts
-            k_sq = pts.select(1, 1).square().sum(dim=-1, keepdim=True)  # (M, H, 1): sum_c |P_c|^2
-            m = pts.shape[0]
-            extra = torch.stack([neg_gamma.expand(m, heads, 1), k_sq, zero.expand(m, heads, 1)], dim=1)
-        buf = fold(parts, extra)
-        qf, kf, vf = (t.view(b, nq, heads, width).transpose(1, 2) for t in buf.unbind(dim=1))
-    else:
-        q_parts = project(xq, [q_weight], [q_bias], fq, wq)
-        kv_parts = project(xk, [k_weight, v_weight], [k_bias, v_bias], fk, wk)
-        q_extra = kv_extra = None
-        if distance:
-            assert p_kind is not None
-            q_parts[p_kind] = q_parts[p_kind] * (2.0 * gamma)[:, None]
-            q_extra = neg_gamma.expand(b * nq, 1, heads, 1)
-            k_sq = kv_parts[p_kind][:, 0].square().sum(dim=-1, keepdim=True)
-            kv_extra = torch.stack([k_sq, zero.expand(b * nk, heads, 1)], dim=1)
-        qf = fold(q_parts, q_extra).view(b, nq, heads, width).transpose(1, 2)
-        kf, vf = (t.view(b, nk, heads, width).transpose(1, 2) for t in fold(kv_parts, kv_extra).unbind(dim=1))
+    qf = _fold_query_parts(q_parts, p_kind, gamma, width).view(b, nq, heads, width).transpose(1, 2)
 
     attn_mask, is_causal = attention_mask(key_mask, causal, nq, nk)
     o = F.scaled_dot_product_attention(
@@ -691,5 +868,5 @@ def gta_multi_head_attention(
     if query_mask is not None:
         rows = query_mask if rows is None else rows & query_mask
     if rows is not None:
-        out = torch.where(rows[..., None], out, zero)
+        out = torch.where(rows[..., None], out, torch.zeros((), dtype=out.dtype, device=out.device))
     return out

@@ -9,10 +9,11 @@ by one ``g`` leaves every output feature unchanged.
 
 from __future__ import annotations
 
+import torch
 from torch import nn
 
 from geotok.features import FeatureType
-from geotok.nn.attention import GTAttention, as_feature_type, check_tokens
+from geotok.nn.attention import GTAKeyCache, GTAttention, as_feature_type, check_tokens
 from geotok.nn.feedforward import GeometricFeedForward
 from geotok.nn.norm import GeometricLayerNorm
 from geotok.tokens import GeometricTokens
@@ -22,7 +23,36 @@ __all__ = [
     "GeometricTransformerEncoder",
     "GeometricTransformerDecoderLayer",
     "GeometricTransformerDecoder",
+    "DecoderMemoryCache",
 ]
+
+
+class DecoderMemoryCache:
+    """Cross-attention keys/values of every block of a :class:`GeometricTransformerDecoder` for one memory.
+
+    Made by :meth:`GeometricTransformerDecoder.prepare_memory`; pass it in place of the memory
+    tokens to the same decoder's :meth:`~GeometricTransformerDecoder.forward`. The result equals
+    passing the memory tokens, without re-projecting them in every call.
+
+    Attributes:
+        layers: one :class:`~geotok.nn.GTAKeyCache` per block.
+        batch_shape: batch shape of the memory tokens.
+    """
+
+    def __init__(self, layers: tuple[GTAKeyCache, ...], batch_shape: torch.Size, owner: nn.Module) -> None:
+        self.layers = tuple(layers)
+        self.batch_shape = torch.Size(batch_shape)
+        self._owner_id = id(owner)
+
+    def __repr__(self) -> str:
+        n = self.layers[0].num_tokens if self.layers else 0
+        return f"DecoderMemoryCache(layers={len(self.layers)}, batch_shape={tuple(self.batch_shape)}, num_tokens={n})"
+
+
+def _check_memory(memory: object, memory_type: FeatureType) -> None:
+    if isinstance(memory, GTAKeyCache):
+        return
+    check_tokens(memory, "memory", memory_type)
 
 
 def _check_layers(num_layers: int) -> int:
@@ -214,18 +244,24 @@ class GeometricTransformerDecoderLayer(nn.Module):
         self.ffn = GeometricFeedForward(ft, hidden_dim, activation=activation, dropout=dropout)
         self.dropout = nn.Dropout(_check_dropout(dropout, "dropout"))
 
+    def prepare_memory(self, memory: GeometricTokens) -> GTAKeyCache:
+        """The cross-attention keys/values of ``memory``, to pass as ``memory`` to :meth:`forward` repeatedly."""
+        check_tokens(memory, "memory", self.memory_type)
+        return self.cross_attn.precompute_keys(memory)
+
     def forward(
-        self, tokens: GeometricTokens, memory: GeometricTokens, *, causal: bool | None = None
+        self, tokens: GeometricTokens, memory: GeometricTokens | GTAKeyCache, *, causal: bool | None = None
     ) -> GeometricTokens:
         """Tokens ``(..., N)`` attending to memory ``(..., M)`` -> tokens ``(..., N)``.
 
         Args:
             tokens: decoded tokens of ``feature_type``.
-            memory: memory tokens of ``memory_type`` with the same batch shape.
+            memory: memory tokens of ``memory_type`` with the same batch shape, or their cache
+                from :meth:`prepare_memory`.
             causal: override the constructor's ``causal``.
         """
         check_tokens(tokens, "tokens", self.feature_type)
-        check_tokens(memory, "memory", self.memory_type)
+        _check_memory(memory, self.memory_type)
         causal = self.causal if causal is None else bool(causal)
         x = tokens.features + self.dropout(self.self_attn(self.norm1(tokens), causal=causal).features)
         h = tokens.with_features(x)
@@ -297,12 +333,47 @@ class GeometricTransformerDecoder(nn.Module):
         )
         self.norm = GeometricLayerNorm(ft, eps=norm_eps) if final_norm else nn.Identity()
 
-    def forward(
-        self, tokens: GeometricTokens, memory: GeometricTokens, *, causal: bool | None = None
-    ) -> GeometricTokens:
-        """Run all blocks against ``memory`` (``causal`` overrides the constructor's default)."""
-        check_tokens(tokens, "tokens", self.feature_type)
+    def prepare_memory(self, memory: GeometricTokens) -> DecoderMemoryCache:
+        """Project and fold the memory's cross-attention keys/values of every block once.
+
+        ``dec(tokens, dec.prepare_memory(memory))`` equals ``dec(tokens, memory)``. Reuse the cache
+        while the memory and the weights stay the same, e.g. over the integration steps of a
+        flow-matching sampler (RAVEN's decoder runs 10 times against the same encoder tokens).
+        A cache used after an in-place weight update (optimizer step) raises ``ValueError``.
+
+        Args:
+            memory: tokens ``(..., M)`` of ``memory_type``.
+
+        Returns:
+            A :class:`DecoderMemoryCache`.
+        """
         check_tokens(memory, "memory", self.memory_type)
-        for layer in self.layers:
-            tokens = layer(tokens, memory, causal=causal)
+        caches = tuple(layer.prepare_memory(memory) for layer in self.layers)
+        return DecoderMemoryCache(caches, memory.batch_shape, self)
+
+    def forward(
+        self,
+        tokens: GeometricTokens,
+        memory: GeometricTokens | DecoderMemoryCache,
+        *,
+        causal: bool | None = None,
+    ) -> GeometricTokens:
+        """Run all blocks against ``memory`` (``causal`` overrides the constructor's default).
+
+        Args:
+            tokens: decoded tokens ``(..., N)`` of ``feature_type``.
+            memory: memory tokens ``(..., M)`` of ``memory_type``, or their
+                :class:`DecoderMemoryCache` from :meth:`prepare_memory`.
+            causal: override the constructor's ``causal``.
+        """
+        check_tokens(tokens, "tokens", self.feature_type)
+        if isinstance(memory, DecoderMemoryCache):
+            if memory._owner_id != id(self) or len(memory.layers) != len(self.layers):
+                raise ValueError("memory: this DecoderMemoryCache was made by another decoder")
+            per_layer: list[GeometricTokens | GTAKeyCache] = list(memory.layers)
+        else:
+            check_tokens(memory, "memory", self.memory_type)
+            per_layer = [memory] * len(self.layers)
+        for layer, mem in zip(self.layers, per_layer):
+            tokens = layer(tokens, mem, causal=causal)
         return self.norm(tokens)

@@ -15,7 +15,7 @@ pytest.importorskip("robosuite")
 from raven.sim.cameras import camera_extrinsics  # noqa: E402
 from raven.sim.env import make  # noqa: E402
 from raven.sim.viewpoint import CameraPerturber, ViewpointRange, orbit_pose  # noqa: E402
-from raven.sim.world_frame import WorldFrameWrapper, random_world_transform, transform_action  # noqa: E402
+from raven.sim.world_frame import WorldFrameWrapper, random_world_transform  # noqa: E402
 
 pytestmark = pytest.mark.sim
 ROOT = Path(__file__).resolve().parents[2]

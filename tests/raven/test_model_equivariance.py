@@ -114,7 +114,7 @@ g_elements = se3_elements(dtype=torch.float64, max_translation=100.0)
 
 
 @settings(max_examples=10)
-@given(g=g_elements, seed=st.integers(0, 2**16), num_arms=st.sampled_from([1, 2]))
+@given(g=g_elements, seed=st.integers(0, 2**16), num_arms=st.sampled_from([1, 2, 3]))
 def test_encoder_tokens_are_equivariant(g, seed, num_arms):
     cfg = tiny_config(num_arms)
     model = make_model(cfg, seed % 7)
@@ -125,7 +125,7 @@ def test_encoder_tokens_are_equivariant(g, seed, num_arms):
 
 
 @settings(max_examples=10)
-@given(g=g_elements, seed=st.integers(0, 2**16), num_arms=st.sampled_from([1, 2]))
+@given(g=g_elements, seed=st.integers(0, 2**16), num_arms=st.sampled_from([1, 2, 3]))
 def test_relative_actions_invariant_and_absolute_targets_equivariant(g, seed, num_arms):
     cfg = tiny_config(num_arms)
     model = make_model(cfg, seed % 5)
@@ -216,3 +216,70 @@ def test_float32_model_is_equivariant_to_float32_tolerance(g, seed):
     noise = torch.randn(model.noise_shape(2), generator=torch.Generator().manual_seed(seed))
     assert_equivariant(model.encode, (obs,), move_world, transform_tokens, g=g, atol=1e-4, rtol=1e-4)
     assert_equivariant(lambda o: model.sample(o, noise=noise), (obs,), move_world, invariant, g=g, atol=1e-4, rtol=1e-4)
+
+
+def test_cached_scene_keys_give_the_same_actions_and_go_stale_with_the_weights():
+    """Sampling reuses each block's cross-attention keys/values of the scene over the flow steps
+    (RelativeActionDecoder.prepare); that must not change the result, and a cache made before a
+    weight update must be refused rather than silently used."""
+    cfg = tiny_config(2)
+    model = make_model(cfg, 1)
+    obs = random_obs(cfg, batch=2, seed=11)
+    noise = torch.randn(model.noise_shape(2), generator=torch.Generator().manual_seed(0), dtype=torch.float64)
+    cached = model.sample(obs, noise=noise)
+    plain = model.sample(obs, noise=noise, cache_memory=False)
+    torch.testing.assert_close(cached, plain, atol=1e-12, rtol=0)
+
+    scene = model.encode(obs)
+    pose = model.current_eef_pose(obs)
+    context = model.decoder.prepare(pose, scene)
+    assert context.memory is not None and len(context.memory.layers) == cfg.model.decoder_blocks
+    t = torch.full((2,), 0.3, dtype=torch.float64)
+    torch.testing.assert_close(model.decoder.velocity(noise, t, context), model.decoder(noise, t, pose, scene),
+                               atol=1e-12, rtol=0)
+    with torch.no_grad():
+        model.decoder.transformer.layers[0].cross_attn.v_proj.weight.mul_(1.5)
+    with pytest.raises(ValueError, match="stale"):
+        model.decoder.velocity(noise, t, context)
+    with pytest.raises(ValueError, match="eef_pose"):
+        model.decoder.prepare(pose[:, :1], scene)
+
+
+def _random_actions(cfg, batch: int, seed: int) -> dict:
+    gen = torch.Generator().manual_seed(seed)
+    out = {}
+    for r in cfg.model.robots:
+        pose = SE3.random((batch, cfg.model.horizon), generator=gen, dtype=torch.float64)
+        pos, quat = pose.to_pos_quat_wxyz()
+        grip = torch.where(torch.rand(batch, cfg.model.horizon, 1, generator=gen) > 0.5, 1.0, -1.0).double()
+        out[r] = {"target_pos": pos, "target_quat_wxyz": quat, "gripper": grip}
+    return out
+
+
+def _move_batch(g: SE3, batch: dict) -> dict:
+    """The global action on a training batch: the observation and the absolute action targets."""
+    action = {}
+    for r, a in batch["action"].items():
+        pos, quat = (g @ SE3.from_pos_quat_wxyz(a["target_pos"], a["target_quat_wxyz"])).to_pos_quat_wxyz()
+        action[r] = dict(a, target_pos=pos, target_quat_wxyz=quat)
+    return dict(batch, obs=_move_world(g, batch["obs"]), action=action)
+
+
+move_batch = GroupAction(_move_batch, "move_batch")
+
+
+@settings(max_examples=10)
+@given(g=g_elements, seed=st.integers(0, 2**16), num_arms=st.sampled_from([1, 2]))
+def test_training_loss_is_invariant(g, seed, num_arms):
+    """The whole training path (absolute targets -> relative actions -> normalization -> encoder ->
+    decoder -> weighted loss) sees nothing of the world frame: same flow noise and times, same loss."""
+    cfg = tiny_config(num_arms)
+    model = make_model(cfg, seed % 5)
+    batch = {"obs": random_obs(cfg, batch=2, seed=seed), "action": _random_actions(cfg, 2, seed + 1)}
+
+    def losses(b):
+        out = model.compute_loss(b, generator=torch.Generator().manual_seed(seed))
+        return torch.stack([out["loss"], out["loss_translation"], out["loss_rotation"], out["loss_gripper"]])
+
+    assert bool(torch.isfinite(losses(batch)).all())
+    assert_equivariant(losses, (batch,), move_batch, invariant, g=g)

@@ -216,6 +216,10 @@ def test_overfits_a_small_synthetic_dataset(dataset, tmp_path):
     assert [s for s, _ in val] == [0, 200, 400]
     first, last = val[0][1], val[-1][1]
     assert first / last >= 10, f"loss fell only {first / last:.1f}x ({first:.3f} -> {last:.3f})"
+    # the sampled targets: far better than holding still (which the untrained network is not)
+    err = [float(r["val_pos_error"]) for r in rows if r["val_pos_error"]]
+    hold = float(rows[0]["val_pos_error_hold"])
+    assert len(err) == 3 and err[-1] < 0.5 * hold < err[0], (err, hold)
     train_losses = [float(r["loss"]) for r in rows if r["loss"]]
     assert train_losses[-1] < train_losses[0] / 4
     assert (run_dir / "loss.png").stat().st_size > 1000

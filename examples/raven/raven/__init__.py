@@ -2,12 +2,22 @@
 
 The reference application of geotok. Read it top to bottom:
 
-- :mod:`raven.data`      the multi-camera episode format and the sequence sampler
-- :mod:`raven.backbone`  ResNet-18 (GroupNorm, no max-pool) feature maps
-- :mod:`raven.encoder`   cameras + end effectors -> geometric tokens -> geometric transformer
-- :mod:`raven.decoder`   relative action decoder (action tokens at the end-effector pose)
-- :mod:`raven.flow`      flow matching (noise at t = 0, data at t = 1)
-- :mod:`raven.policy`    the policy API: reset / predict_action_chunk / select_action
-- :mod:`raven.sim`       robosuite environments, scripted experts, robomimic import
-- :mod:`raven.real`      UR5 + calibrated cameras: deployment and recording
+- :mod:`raven.data`        the multi-camera episode format and the sequence sampler
+- :mod:`raven.config`      dataclass configs, the ``paper`` and ``cpu-small`` presets, overrides
+- :mod:`raven.backbone`    ResNet-18 (GroupNorm, no max-pool) feature maps
+- :mod:`raven.encoder`     cameras + end effectors -> geometric tokens -> geometric transformer
+- :mod:`raven.actions`     absolute targets <-> end-effector-relative actions (translation, 6D rotation, gripper)
+- :mod:`raven.normalize`   per-arm min-max statistics of translations and gripper values
+- :mod:`raven.decoder`     relative action decoder (action tokens at the end-effector pose)
+- :mod:`raven.flow`        flow matching (noise at t = 0, data at t = 1)
+- :mod:`raven.model`       encoder + decoder + flow matching: the loss and the sampler
+- :mod:`raven.policy`      the policy API: reset / predict_action_chunk / select_action
+- :mod:`raven.policies`    which network a config trains: RAVEN or the Diffusion Policy baseline
+- :mod:`raven.baseline`    the Diffusion Policy baseline (``--policy diffpo``)
+- :mod:`raven.training`    the training loop: AdamW, warm-up + cosine, EMA, resume, DDP
+- :mod:`raven.checkpoint`  safetensors + JSON checkpoints, written atomically; load_policy
+- :mod:`raven.synthetic`   a small ray-cast "reach the cube" task for tests and smoke runs
+- :mod:`raven.sim`         robosuite environments, scripted experts, robomimic import
+- :mod:`raven.eval`        closed-loop evaluation (success rates, videos)
+- :mod:`raven.real`        UR5 + calibrated cameras: deployment and recording
 """

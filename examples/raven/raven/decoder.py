@@ -15,20 +15,46 @@ A final linear map of each token's canonical features gives the velocity (10 num
 and step), expressed in ``P_t``'s frame like the actions themselves. Because the inputs are
 relative (invariant) and the tokens are posed at ``P_t``, the velocity is invariant under a
 global motion of the scene and the robot.
+
+Sampling evaluates the velocity ``K = 10`` times for one observation. What does not change over
+those steps is prepared once by :meth:`RelativeActionDecoder.prepare`: the action tokens' poses
+and every block's cross-attention keys and values of the scene tokens
+(:meth:`geotok.nn.GeometricTransformerDecoder.prepare_memory`: projected, moved to the world frame
+and folded once instead of ten times). :meth:`RelativeActionDecoder.velocity` then runs one step.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 import torch
 from torch import Tensor, nn
 
 from geotok import FeatureType, GeometricTokens
 from geotok.groups import SE3
-from geotok.nn import GeometricTransformerDecoder, SinusoidalTimeEmbedding
+from geotok.nn import DecoderMemoryCache, GeometricTransformerDecoder, SinusoidalTimeEmbedding
 
 from raven.actions import ACTION_DIM
 
-__all__ = ["RelativeActionDecoder"]
+__all__ = ["RelativeActionDecoder", "DecoderContext"]
+
+
+@dataclass
+class DecoderContext:
+    """What the velocity field needs besides ``x_t`` and ``t``, prepared once per observation.
+
+    Fields:
+
+    - ``poses``: ``SE3 (B, Ta * A)``, the action tokens' poses (time-major, each arm's end effector);
+    - ``scene``: the encoder's tokens ``(B, N)``;
+    - ``memory``: every decoder block's cross-attention keys/values of ``scene``, a
+      :class:`geotok.nn.DecoderMemoryCache` from
+      :meth:`geotok.nn.GeometricTransformerDecoder.prepare_memory`, or
+      ``None`` to attend to ``scene`` directly (training, where the weights change every step).
+    """
+
+    poses: SE3
+    scene: GeometricTokens
+    memory: DecoderMemoryCache | None = None
 
 
 class RelativeActionDecoder(nn.Module):
@@ -81,19 +107,33 @@ class RelativeActionDecoder(nn.Module):
         )
         self.head = nn.Linear(dim, ACTION_DIM)
 
-    def action_tokens(self, x_t: Tensor, t: Tensor, eef_pose: SE3) -> GeometricTokens:
+    def token_poses(self, eef_pose: SE3, batch: int) -> SE3:
+        """``SE3 (B, Ta * A)``: arm ``a``'s end-effector pose for the tokens ``k * A + a`` (time-major)."""
+        if not isinstance(eef_pose, SE3) or tuple(eef_pose.shape) != (batch, self.num_arms):
+            shape = tuple(eef_pose.shape) if isinstance(eef_pose, SE3) else type(eef_pose).__name__
+            raise ValueError(f"eef_pose: expected an SE3 of shape ({batch}, {self.num_arms}), got {shape}")
+        return eef_pose.unsqueeze(1).expand(batch, self.horizon, self.num_arms).reshape(batch, self.horizon * self.num_arms)
+
+    def action_tokens(self, x_t: Tensor, t: Tensor, eef_pose: SE3 | None = None, *, poses: SE3 | None = None) -> GeometricTokens:
         """The ``A * Ta`` action tokens, time-major, posed at each arm's end effector.
 
         Args:
             x_t: ``(B, A, Ta, 10)`` noisy normalized relative actions.
             t: ``(B,)`` flow time in ``[0, 1]``.
-            eef_pose: ``SE3 (B, A)`` current end-effector poses.
+            eef_pose: ``SE3 (B, A)`` current end-effector poses (or give ``poses``).
+            poses: the tokens' poses from :meth:`token_poses`, ``SE3 (B, Ta * A)``.
         """
+        if x_t.ndim != 4:
+            raise ValueError(f"x_t: expected (B, {self.num_arms}, {self.horizon}, {ACTION_DIM}), got {tuple(x_t.shape)}")
         B, A, Ta, D = x_t.shape
         if (A, Ta, D) != (self.num_arms, self.horizon, ACTION_DIM):
             raise ValueError(f"x_t: expected (B, {self.num_arms}, {self.horizon}, {ACTION_DIM}), got {tuple(x_t.shape)}")
         if t.shape != (B,):
             raise ValueError(f"t: expected shape ({B},), got {tuple(t.shape)}")
+        if poses is None:
+            if eef_pose is None:
+                raise ValueError("eef_pose: required when poses is not given")
+            poses = self.token_poses(eef_pose, B)
         time = self.time_mlp(self.time_embedding(t))  # (B, hidden)
         h = self.action_in(x_t) + time[:, None, None, :]
         f = self.input_mlp(h)  # (B, A, Ta, C)
@@ -101,12 +141,33 @@ class RelativeActionDecoder(nn.Module):
         scal = f[..., :s] + self.step_embedding[None, None] + self.arm_embedding[None, :, None]
         f = torch.cat([scal, f[..., s:]], -1)
         f = f.transpose(1, 2).reshape(B, Ta * A, -1)  # time-major
-        poses = eef_pose.unsqueeze(1).expand(B, Ta, A).reshape(B, Ta * A)
         return GeometricTokens(f, poses, self.feature_type)
 
-    def forward(self, x_t: Tensor, t: Tensor, eef_pose: SE3, scene: GeometricTokens) -> Tensor:
-        """Velocity ``(B, A, Ta, 10)`` (normalized action units, end-effector frames)."""
-        tokens = self.transformer(self.action_tokens(x_t, t, eef_pose), scene, causal=True)
-        B = x_t.shape[0]
+    def prepare(self, eef_pose: SE3, scene: GeometricTokens, *, cache_memory: bool = True) -> DecoderContext:
+        """Everything that stays fixed over the flow steps of one observation.
+
+        Args:
+            eef_pose: ``SE3 (B, A)`` current end-effector poses.
+            scene: the encoder's tokens ``(B, N)``.
+            cache_memory: precompute every block's cross-attention keys/values of ``scene``
+                (for sampling; the cache refuses to be used once the weights change).
+        """
+        if not isinstance(scene, GeometricTokens):
+            raise TypeError(f"scene: expected GeometricTokens, got {type(scene).__name__}")
+        poses = self.token_poses(eef_pose, scene.batch_shape[0] if len(scene.batch_shape) else 1)
+        memory = self.transformer.prepare_memory(scene) if cache_memory else None
+        return DecoderContext(poses, scene, memory)
+
+    def _decode(self, tokens: GeometricTokens, context: DecoderContext) -> GeometricTokens:
+        memory = context.scene if context.memory is None else context.memory
+        return self.transformer(tokens, memory, causal=True)
+
+    def velocity(self, x_t: Tensor, t: Tensor, context: DecoderContext) -> Tensor:
+        """Velocity ``(B, A, Ta, 10)`` for a prepared :class:`DecoderContext` (one flow step)."""
+        tokens = self._decode(self.action_tokens(x_t, t, poses=context.poses), context)
         v = self.head(tokens.features)  # (B, Ta*A, 10)
-        return v.reshape(B, self.horizon, self.num_arms, ACTION_DIM).transpose(1, 2)
+        return v.reshape(x_t.shape[0], self.horizon, self.num_arms, ACTION_DIM).transpose(1, 2)
+
+    def forward(self, x_t: Tensor, t: Tensor, eef_pose: SE3, scene: GeometricTokens) -> Tensor:
+        """Velocity ``(B, A, Ta, 10)`` (normalized action units, end-effector frames); no caching."""
+        return self.velocity(x_t, t, self.prepare(eef_pose, scene, cache_memory=False))

@@ -155,21 +155,32 @@ class RavenModel(nn.Module):
 
     @torch.inference_mode()
     def sample(
-        self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
+        self,
+        obs: Mapping[str, Any],
+        noise: Tensor | None = None,
+        generator: torch.Generator | None = None,
+        *,
+        cache_memory: bool = True,
     ) -> Tensor:
         """Relative action trajectories ``(B, A, Ta, 10)`` (metres, 6D rotation, gripper) for a batch.
+
+        The observation is encoded once; the decoder's cross-attention keys/values of the scene
+        tokens are computed once too (``cache_memory``) and reused by the ``K`` flow steps.
 
         Args:
             obs: observation history batch (``rgb (B, To, 3, h, w)``, ...).
             noise: optional fixed ``x0`` of shape ``(B, A, Ta, 10)`` (then sampling is deterministic).
+            generator: for the noise when ``noise`` is not given.
+            cache_memory: reuse the scene's keys/values over the flow steps (same result, faster).
         """
         scene = self.encode(obs)
         pose = self.current_eef_pose(obs)
         B = pose.shape[0]
         if noise is not None:
             noise = noise.to(device=pose.translation.device, dtype=self.dtype)
+        context = self.decoder.prepare(pose, scene, cache_memory=cache_memory)
         x1 = self.flow.sample(
-            lambda x, t: self.decoder(x, t, pose, scene),
+            lambda x, t: self.decoder.velocity(x, t, context),
             self.noise_shape(B),
             noise=noise,
             dtype=self.dtype,

@@ -46,7 +46,10 @@ __all__ = [
 
 TRAIN_WEIGHTS_FILE = "train_weights.safetensors"
 TRAINING_STATE_FILE = "training_state.pt"
-METRIC_COLUMNS = ("step", "epoch", "lr", "loss", "loss_translation", "loss_rotation", "loss_gripper", "val_loss", "seconds")
+METRIC_COLUMNS = (
+    "step", "epoch", "lr", "loss", "loss_translation", "loss_rotation", "loss_gripper",
+    "val_loss", "val_pos_error", "val_pos_error_hold", "seconds",
+)  # fmt: skip
 
 
 # ----------------------------------------------------------------------------------------------
@@ -215,10 +218,11 @@ class MetricsLog:
         self.png_path = run_dir / "loss.png"
 
     def truncate_after(self, step: int) -> None:
-        """Drop rows logged after ``step`` (a resumed run repeats them)."""
+        """Drop rows logged after ``step`` (a resumed run repeats them); a file written with other
+        columns (an older version) is rewritten with the current ones."""
         rows = self.rows()
         kept = [r for r in rows if int(float(r["step"])) <= step]
-        if len(kept) != len(rows):
+        if len(kept) != len(rows) or (rows and tuple(rows[0].keys()) != METRIC_COLUMNS):
             self._write(kept)
 
     def rows(self) -> list[dict[str, str]]:
@@ -253,10 +257,15 @@ class MetricsLog:
         rows = self.rows()
         if not rows:
             return
-        steps = np.array([float(r["step"]) for r in rows])
-        loss = np.array([float(r["loss"]) if r["loss"] else np.nan for r in rows])
-        val = np.array([float(r["val_loss"]) if r["val_loss"] else np.nan for r in rows])
-        fig, ax = plt.subplots(figsize=(6, 4), dpi=100)
+
+        def column(name: str) -> np.ndarray:
+            return np.array([float(r[name]) if r.get(name) else np.nan for r in rows])
+
+        steps, loss, val = column("step"), column("loss"), column("val_loss")
+        err, hold = column("val_pos_error"), column("val_pos_error_hold")
+        panels = 2 if np.isfinite(err).any() else 1
+        fig, axes = plt.subplots(1, panels, figsize=(6 * panels, 4), dpi=100, squeeze=False)
+        ax = axes[0, 0]
         ax.plot(steps, loss, label="train loss", lw=1)
         if np.isfinite(val).any():
             ok = np.isfinite(val)
@@ -267,6 +276,16 @@ class MetricsLog:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
         ax.legend()
+        if panels == 2:
+            ax = axes[0, 1]
+            ok = np.isfinite(err)
+            ax.plot(steps[ok], 100 * err[ok], "o-", ms=3, label="policy (sampled targets)")
+            ax.plot(steps[ok], 100 * hold[ok], "--", label="holding the current pose")
+            ax.set_xlabel("step")
+            ax.set_ylabel("validation position error of executed steps (cm)")
+            ax.set_ylim(bottom=0)
+            ax.grid(alpha=0.3)
+            ax.legend()
         fig.tight_layout()
         buf = io.BytesIO()
         fig.savefig(buf, format="png")
@@ -315,20 +334,39 @@ def describe_dataset(cfg: Config, dataset: Any) -> None:
 # ----------------------------------------------------------------------------------------------
 # the loop
 # ----------------------------------------------------------------------------------------------
-def _evaluate(model: nn.Module, loader: DataLoader, device: torch.device, batches: int, seed: int) -> float:
-    """Mean validation loss over ``batches`` batches with fixed flow noise (comparable across steps)."""
+def _evaluate(model: nn.Module, loader: DataLoader, device: torch.device, batches: int, seed: int) -> dict[str, float]:
+    """Validation metrics over ``batches`` batches, with fixed flow noise and times (comparable across steps).
+
+    Returns:
+        ``val_loss``: the flow-matching loss; ``val_pos_error``: mean distance (metres) between the
+        sampled targets of the executed steps (the first ``n_action_steps``) and the demonstrated ones,
+        over arms and samples; ``val_pos_error_hold``: the same for "stay where you are" (the current
+        end-effector position), the reference a policy that ignores the observation cannot beat by much.
+    """
     gen = torch.Generator(device=device).manual_seed(seed)
-    total, n = 0.0, 0
+    totals = {"val_loss": 0.0, "val_pos_error": 0.0, "val_pos_error_hold": 0.0}
+    n = 0
     was_training = model.training
     model.eval()
+    n_exec = int(model.config.model.n_action_steps) if hasattr(model, "config") else None
     with torch.no_grad():
         for i, batch in enumerate(loader):
             if i >= batches:
                 break
-            total += float(model.compute_loss(move_to(batch, device), generator=gen)["loss"])
+            batch = move_to(batch, device)
+            totals["val_loss"] += float(model.compute_loss(batch, generator=gen)["loss"])
+            predicted = model.predict_absolute(batch["obs"], generator=gen)
+            err, hold = 0.0, 0.0
+            for arm, fields in predicted.items():
+                target = batch["action"][arm]["target_pos"][:, :n_exec].to(fields["target_pos"].dtype)
+                current = batch["obs"]["robots"][arm]["eef_pos"][:, -1:].to(target.dtype)
+                err += float((fields["target_pos"][:, :n_exec] - target).norm(dim=-1).mean())
+                hold += float((current - target).norm(dim=-1).mean())
+            totals["val_pos_error"] += err / max(1, len(predicted))
+            totals["val_pos_error_hold"] += hold / max(1, len(predicted))
             n += 1
     model.train(was_training)
-    return total / max(1, n)
+    return {k: v / max(1, n) for k, v in totals.items()}
 
 
 def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | None = None) -> Path:
@@ -432,7 +470,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     t_start = time.time()
     if step == 0 and val_loader is not None and log is not None:  # the untrained model's loss, for reference
         log.append({"step": 0, "epoch": 0, "lr": scheduler.get_last_lr()[0], "seconds": 0.0,
-                    "val_loss": _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)})
+                    **_evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)})
     model.train()
     running: dict[str, Any] = {}
     running_n = 0
@@ -460,14 +498,14 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
                 progress.update(1)
                 if step % tc.log_every == 0 or step == tc.steps:
                     progress.set_postfix(loss=f"{float(losses['loss'].detach()):.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
-            val_loss = None
+            val_metrics = None
             if val_loader is not None and (step % tc.val_every == 0 or step == tc.steps):
-                val_loss = _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)
-            if log is not None and (step % tc.log_every == 0 or val_loss is not None or step == tc.steps):
+                val_metrics = _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)
+            if log is not None and (step % tc.log_every == 0 or val_metrics is not None or step == tc.steps):
                 row = {k: float(v) / running_n for k, v in running.items()}
                 row.update(step=step, epoch=epoch, lr=scheduler.get_last_lr()[0], seconds=time.time() - t_start)
-                if val_loss is not None:
-                    row["val_loss"] = val_loss
+                if val_metrics is not None:
+                    row.update(val_metrics)
                 log.append(row)
                 running, running_n = {}, 0
             if step % tc.checkpoint_every == 0 or step == tc.steps:

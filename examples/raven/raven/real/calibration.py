@@ -46,13 +46,14 @@ import datetime as _dt
 import json
 import math
 import os
-import tempfile
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from raven.atomic import atomic_write_text
 
 __all__ = [
     "CALIBRATION_FORMAT",
@@ -471,18 +472,7 @@ class Calibration:
             text = yaml.safe_dump(data, sort_keys=False, default_flow_style=None)
         else:
             raise CalibrationError(f"calibration file {str(path)!r}: expected a .yaml, .yml or .json file")
-        path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w") as f:
-                f.write(text)
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
+        atomic_write_text(path, text)
         return path
 
 
