@@ -12,7 +12,8 @@ Overrides are ``--section.field value`` or ``section.field=value`` for any field
 ``runs/<train.run_name>/`` (default ``<preset>-<dataset name>``): ``config.json``, ``metrics.csv``,
 ``loss.png`` and ``checkpoints/step_XXXXXXXX/`` (``model.safetensors`` + ``config.json`` for
 deployment, plus the training state). Running the same command again resumes from the newest
-checkpoint (``--train.resume false`` starts over in a new ``train.run_name`` instead).
+checkpoint; with ``--train.resume false`` a run directory that already holds checkpoints is refused
+(give a new ``--train.run_name`` to start over).
 
 Deploy with ``raven.checkpoint.load_policy("runs/<name>")``.
 """

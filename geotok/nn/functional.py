@@ -415,11 +415,15 @@ def gta_attention(
     rq, tq = query_rotation.reshape(b, nq, 3, 3), query_translation.reshape(b, nq, 3)
     rk, tk = key_rotation.reshape(b, nk, 3, 3), key_translation.reshape(b, nk, 3)
     km = None if key_mask is None else key_mask.reshape(b, nk)
+    same = query_rotation is key_rotation and query_translation is key_translation and km is None
+    if km is not None:  # masked keys may hold anything: identity poses before any arithmetic
+        eye = torch.eye(3, dtype=rk.dtype, device=rk.device)
+        rk = torch.where(km[:, :, None, None], rk, eye)
+        tk = torch.where(km[:, :, None], tk, torch.zeros((), dtype=tk.dtype, device=tk.device))
     if recenter and head_type.points:
         ref = masked_mean_translation(tk, km).detach()[:, None, :]
         tq, tk = tq - ref, tk - ref
 
-    same = query_rotation is key_rotation and query_translation is key_translation
     if query_wigner is None:
         query_wigner = _irreps_wigner(rq, head_type)
     if key_wigner is None:

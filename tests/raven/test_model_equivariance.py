@@ -18,7 +18,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from geotok.groups import SE3, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+from geotok.groups import SE3, quat_wxyz_to_matrix
 from geotok.testing import GroupAction, assert_equivariant, invariant, transform_points, transform_tokens
 from geotok.testing.strategies import se3_elements
 
@@ -243,6 +243,10 @@ def test_cached_scene_keys_give_the_same_actions_and_go_stale_with_the_weights()
         model.decoder.velocity(noise, t, context)
     with pytest.raises(ValueError, match="eef_pose"):
         model.decoder.prepare(pose[:, :1], scene)
+    with pytest.raises(ValueError, match="x_t"):
+        model.decoder.velocity(noise[:, :, :-1], t, model.decoder.prepare(pose, scene, cache_memory=False))
+    with pytest.raises(ValueError, match="t: expected"):
+        model.decoder(noise, t[:1], pose, scene)
 
 
 def _random_actions(cfg, batch: int, seed: int) -> dict:

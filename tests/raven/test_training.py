@@ -188,6 +188,9 @@ def test_two_arm_dataset_trains_and_deploys(tmp_path):
     assert cfg.model.robots == ("robot0", "robot1") and cfg.model.gripper_dims == (2, 2)
     rows = read_metrics(run_dir)
     assert all(np.isfinite(float(r["loss"])) for r in rows if r["loss"])
+    cfg.train.resume = False  # starting over in a directory with checkpoints would mix two runs
+    with pytest.raises(ValueError, match="train.resume"):
+        train(cfg)
     policy = load_policy(run_dir)
     obs, _ = make_episode(np.random.default_rng(0), num_arms=2, size=40)
     policy.reset()

@@ -16,6 +16,7 @@ The reference application of geotok. Read it top to bottom:
 - :mod:`raven.baseline`    the Diffusion Policy baseline (``--policy diffpo``)
 - :mod:`raven.training`    the training loop: AdamW, warm-up + cosine, EMA, resume, DDP
 - :mod:`raven.checkpoint`  safetensors + JSON checkpoints, written atomically; load_policy
+- :mod:`raven.atomic`      atomic file writes (temp file, fsync, rename), used for every file written
 - :mod:`raven.synthetic`   a small ray-cast "reach the cube" task for tests and smoke runs
 - :mod:`raven.sim`         robosuite environments, scripted experts, robomimic import
 - :mod:`raven.eval`        closed-loop evaluation (success rates, videos)

@@ -25,12 +25,13 @@ from typing import Callable, Mapping
 import torch
 from torch import Tensor
 
+from raven.atomic import atomic_write_bytes
+from raven.atomic import fsync_dir as _fsync_dir
 from raven.config import Config
 
 __all__ = [
     "MODEL_FILE",
     "CONFIG_FILE",
-    "atomic_write_bytes",
     "write_checkpoint_dir",
     "latest_checkpoint",
     "list_checkpoints",
@@ -42,35 +43,6 @@ __all__ = [
 MODEL_FILE = "model.safetensors"
 CONFIG_FILE = "config.json"
 LATEST_FILE = "latest.json"
-
-
-def _fsync_dir(path: Path) -> None:
-    try:
-        fd = os.open(path, os.O_RDONLY)
-    except OSError:  # pragma: no cover - platforms without directory fds
-        return
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
-def atomic_write_bytes(path: str | os.PathLike, data: bytes) -> None:
-    """Write ``data`` to ``path`` atomically (temp file in the same directory, fsync, ``os.replace``)."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(fd, "wb") as f:
-            f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
-        raise
-    _fsync_dir(path.parent)
 
 
 def _state_to_cpu(state: Mapping[str, Tensor]) -> dict[str, Tensor]:

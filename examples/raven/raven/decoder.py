@@ -112,9 +112,12 @@ class RelativeActionDecoder(nn.Module):
         if not isinstance(eef_pose, SE3) or tuple(eef_pose.shape) != (batch, self.num_arms):
             shape = tuple(eef_pose.shape) if isinstance(eef_pose, SE3) else type(eef_pose).__name__
             raise ValueError(f"eef_pose: expected an SE3 of shape ({batch}, {self.num_arms}), got {shape}")
-        return eef_pose.unsqueeze(1).expand(batch, self.horizon, self.num_arms).reshape(batch, self.horizon * self.num_arms)
+        expanded = eef_pose.unsqueeze(1).expand(batch, self.horizon, self.num_arms)
+        return expanded.reshape(batch, self.horizon * self.num_arms)
 
-    def action_tokens(self, x_t: Tensor, t: Tensor, eef_pose: SE3 | None = None, *, poses: SE3 | None = None) -> GeometricTokens:
+    def action_tokens(
+        self, x_t: Tensor, t: Tensor, eef_pose: SE3 | None = None, *, poses: SE3 | None = None
+    ) -> GeometricTokens:
         """The ``A * Ta`` action tokens, time-major, posed at each arm's end effector.
 
         Args:
@@ -123,11 +126,10 @@ class RelativeActionDecoder(nn.Module):
             eef_pose: ``SE3 (B, A)`` current end-effector poses (or give ``poses``).
             poses: the tokens' poses from :meth:`token_poses`, ``SE3 (B, Ta * A)``.
         """
-        if x_t.ndim != 4:
-            raise ValueError(f"x_t: expected (B, {self.num_arms}, {self.horizon}, {ACTION_DIM}), got {tuple(x_t.shape)}")
-        B, A, Ta, D = x_t.shape
-        if (A, Ta, D) != (self.num_arms, self.horizon, ACTION_DIM):
-            raise ValueError(f"x_t: expected (B, {self.num_arms}, {self.horizon}, {ACTION_DIM}), got {tuple(x_t.shape)}")
+        expected = f"(B, {self.num_arms}, {self.horizon}, {ACTION_DIM})"
+        if x_t.ndim != 4 or tuple(x_t.shape[1:]) != (self.num_arms, self.horizon, ACTION_DIM):
+            raise ValueError(f"x_t: expected {expected}, got {tuple(x_t.shape)}")
+        B, A, Ta, _ = x_t.shape
         if t.shape != (B,):
             raise ValueError(f"t: expected shape ({B},), got {tuple(t.shape)}")
         if poses is None:

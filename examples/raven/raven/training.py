@@ -32,7 +32,8 @@ import torch.distributed as dist
 from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
-from raven.checkpoint import atomic_write_bytes, latest_checkpoint, save_model, write_checkpoint_dir
+from raven.atomic import atomic_write_bytes
+from raven.checkpoint import latest_checkpoint, list_checkpoints, save_model, write_checkpoint_dir
 from raven.config import Config
 
 __all__ = [
@@ -391,6 +392,11 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     describe_dataset(cfg, train_set)
     run_dir = Path(tc.runs_dir) / (tc.run_name or f"{cfg.preset}-{Path(cfg.data.dataset).name or 'run'}")
     ckpt_root = run_dir / "checkpoints"
+    if not tc.resume and list_checkpoints(ckpt_root):
+        raise ValueError(
+            f"train.resume: false, but {run_dir} already holds checkpoints; give another train.run_name "
+            f"(or delete that directory) to start over"
+        )
     resume_from = latest_checkpoint(ckpt_root) if tc.resume and ckpt_root.is_dir() else None
 
     model = build_model(cfg).to(device)
