@@ -1,6 +1,7 @@
 """Seeded closed-loop rollouts of a policy in the robosuite environments, in parallel worker processes.
 
-One episode: ``env.reset(seed)``, ``policy.reset()``, then ``policy.select_action(obs)`` / ``env.step`` until the
+One episode: ``env.reset(seed)``, ``policy.reset()`` (and the policy's noise generator seeded with the same seed,
+so a rollout is reproducible and two runs that differ only in the world frame see the same noise), then ``policy.select_action(obs)`` / ``env.step`` until the
 task succeeds or the step limit is reached. Success is "the task was solved at some step" (Diffusion Policy's
 max-reward protocol). Episode ``i`` uses seed ``base_seed + i``, so two policies meet the same initial states.
 Optional perturbations (composable): the agent-view camera orbited at every reset (viewpoint perturbation) and
@@ -115,6 +116,10 @@ def run_episode(
         perturber(env, rng)
     obs = env.reset(seed=seed)
     policy.reset()
+    if hasattr(policy, "generator"):  # the policy's sampling noise is seeded per episode too: reproducible rollouts
+        import torch
+
+        policy.generator = torch.Generator(device=getattr(policy, "device", "cpu")).manual_seed(seed)
     frames: list[np.ndarray] = []
     success = False
     steps = 0
