@@ -239,6 +239,19 @@ class CameraStream:
         self.distortion = np.ascontiguousarray(D)
 
 
+def _check_pose_stream(pos_name: str, pos: Any, quat_name: str, quat: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Positions ``(T >= 1, 3)`` and unit wxyz quaternions ``(T, 4)``, finite; quaternions normalised."""
+    p = _as_float_array(pos_name, pos)
+    _check_shape(pos_name, p, (None, 3))
+    if p.shape[0] < 1:
+        raise ValueError(f"{pos_name}: expected at least one step, got shape {p.shape}")
+    _check_finite(pos_name, p)
+    q = _as_float_array(quat_name, quat)
+    _check_shape(quat_name, q, (p.shape[0], 4))
+    _check_finite(quat_name, q)
+    return p, _check_unit_quat(quat_name, q)
+
+
 @dataclass
 class RobotStream:
     """The measured state of one arm over an episode (world frame).
@@ -262,16 +275,8 @@ class RobotStream:
 
     def validate(self, name: str = "robot") -> None:
         """Check and normalise every field in place; raises ``ValueError`` naming the field."""
-        p = _as_float_array(f"{name}.eef_pos", self.eef_pos)
-        _check_shape(f"{name}.eef_pos", p, (None, 3))
+        p, q = _check_pose_stream(f"{name}.eef_pos", self.eef_pos, f"{name}.eef_quat_wxyz", self.eef_quat_wxyz)
         T = p.shape[0]
-        if T < 1:
-            raise ValueError(f"{name}.eef_pos: expected at least one step, got shape {p.shape}")
-        _check_finite(f"{name}.eef_pos", p)
-        q = _as_float_array(f"{name}.eef_quat_wxyz", self.eef_quat_wxyz)
-        _check_shape(f"{name}.eef_quat_wxyz", q, (T, 4))
-        _check_finite(f"{name}.eef_quat_wxyz", q)
-        q = _check_unit_quat(f"{name}.eef_quat_wxyz", q)
         g = _as_float_array(f"{name}.gripper", self.gripper)
         if g.ndim == 1:
             g = g[:, None]
@@ -305,16 +310,8 @@ class ActionStream:
 
     def validate(self, name: str = "action") -> None:
         """Check and normalise every field in place; raises ``ValueError`` naming the field."""
-        p = _as_float_array(f"{name}.target_pos", self.target_pos)
-        _check_shape(f"{name}.target_pos", p, (None, 3))
+        p, q = _check_pose_stream(f"{name}.target_pos", self.target_pos, f"{name}.target_quat_wxyz", self.target_quat_wxyz)
         T = p.shape[0]
-        if T < 1:
-            raise ValueError(f"{name}.target_pos: expected at least one step, got shape {p.shape}")
-        _check_finite(f"{name}.target_pos", p)
-        q = _as_float_array(f"{name}.target_quat_wxyz", self.target_quat_wxyz)
-        _check_shape(f"{name}.target_quat_wxyz", q, (T, 4))
-        _check_finite(f"{name}.target_quat_wxyz", q)
-        q = _check_unit_quat(f"{name}.target_quat_wxyz", q)
         g = _as_float_array(f"{name}.gripper", self.gripper)
         if g.ndim == 1:
             g = g[:, None]

@@ -15,6 +15,8 @@ from typing import Any
 import numpy as np
 from scipy.spatial.transform import Rotation
 
+from raven.sim.env import matrix_to_quat_wxyz, quat_wxyz_to_matrix
+
 __all__ = [
     "random_world_transform",
     "transform_observation",
@@ -24,17 +26,14 @@ __all__ = [
 
 
 def _pose_from_pos_quat_wxyz(pos: np.ndarray, quat_wxyz: np.ndarray) -> np.ndarray:
-    w, x, y, z = np.asarray(quat_wxyz, dtype=np.float64)
     pose = np.eye(4)
-    pose[:3, :3] = Rotation.from_quat([x, y, z, w]).as_matrix()
+    pose[:3, :3] = quat_wxyz_to_matrix(quat_wxyz)
     pose[:3, 3] = pos
     return pose
 
 
 def _pos_quat_wxyz_from_pose(pose: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    x, y, z, w = Rotation.from_matrix(pose[:3, :3]).as_quat()
-    quat = np.array([w, x, y, z])
-    return pose[:3, 3].copy(), quat if w >= 0 else -quat
+    return pose[:3, 3].copy(), matrix_to_quat_wxyz(pose[:3, :3])
 
 
 def _check_transform(g: np.ndarray) -> np.ndarray:
