@@ -3,7 +3,8 @@
     python examples/raven/eval.py --checkpoint runs/lift/checkpoints --task Lift --episodes 50
 
 Episodes are seeded (episode i starts from seed base_seed + i), run in parallel worker processes, and
-summarised as a success rate with a 95% Wilson confidence interval in a JSON file next to the videos.
+summarised as a success rate with a 95% Wilson confidence interval in a JSON file next to the videos, with
+the rate at which the task's object was lifted (the first stage of every task) beside it.
 ``--viewpoint`` orbits the agent-view camera at every reset (+-40 deg yaw, +-20 deg pitch); ``--world-frame``
 expresses every observation and action in a random world frame (an SE(3)-equivariant policy is unaffected).
 """
@@ -69,13 +70,15 @@ def main(argv: list[str] | None = None) -> dict:
     settings, out = parse_args(argv)
     results = evaluate(settings, progress=getattr(settings, "progress", True))
     rate = SuccessRate.from_outcomes([r.success for r in results])
+    lifted = SuccessRate.from_outcomes([r.lifted for r in results])
     payload = {
         "settings": {k: v for k, v in asdict(settings).items() if k != "policy_loader"},
         "success_rate": rate.to_dict(),
+        "lifted_rate": lifted.to_dict(),
         "episodes": [asdict(r) for r in results],
     }
     atomic_write_text(out / "result.json", json.dumps(payload, indent=2))
-    print(f"{settings.task}: success {rate}  -> {out / 'result.json'}")
+    print(f"{settings.task}: success {rate}, object lifted {lifted}  -> {out / 'result.json'}")
     return payload
 
 

@@ -1,21 +1,22 @@
 """RAVEN vs the Diffusion Policy baseline: nominal, viewpoint-perturbed and world-frame-changed evaluations.
 
-    python examples/raven/experiment.py                      # cpu-small grid (this 2-core machine)
-    python examples/raven/experiment.py --preset paper --tasks Stack PickPlaceCan NutAssemblySquare TwoArmLift \
-        --demos 10 50 100 --eval-episodes 50                 # a GPU machine
+    python examples/raven/experiment.py                      # the cpu-small grid (a 2-core CPU, see below)
+    python examples/raven/experiment.py --preset paper --train-steps 50000 --demos 10 50 100 \\
+        --tasks Stack PickPlaceCan NutAssemblySquare TwoArmLift --eval-episodes 50 --jobs 1   # a GPU machine
 
-For every task it collects scripted demonstrations twice (nominal cameras, and with the agent-view camera
-orbited at every reset), trains RAVEN and the baseline on the first N demonstrations of each with the same
-budget, and evaluates
+For every task it collects scripted demonstrations (nominal cameras, and with the agent-view camera orbited at
+every reset), trains RAVEN and the baseline on the first N demonstrations with the same budget, and evaluates
 
 - ``nominal``:     nominal data, nominal evaluation;
-- ``viewpoint``:   viewpoint-perturbed data and evaluation (the paper's Table 3);
+- ``viewpoint``:   viewpoint-perturbed data and evaluation (the paper's Table 3), at ``--viewpoint-demos``;
 - ``world-frame``: the nominal policies evaluated with every observation and action expressed in a random
   world frame (an SE(3)-equivariant policy scores as in ``nominal``; a non-equivariant one need not).
 
 Each step is a call of the same scripts a user runs (collect.py, train.py, eval.py), so every number in the
-table can be reproduced one at a time. Finished steps are skipped when the command is run again.
-Outputs in ``--out``: ``results.md`` (success rates with 95% Wilson intervals), ``results.json``, ``results.png``.
+table can be reproduced one at a time; ``--jobs`` independent steps run at once (one thread each). Finished
+steps are skipped when the command is run again, so an interrupted experiment resumes.
+Outputs in ``--out``: ``results.md`` (success rates with 95% Wilson intervals, and how often the task's object
+was lifted: the first stage of every task), ``results.json`` (with each step's wall time) and ``results.png``.
 """
 
 from __future__ import annotations
@@ -25,6 +26,9 @@ import json
 import os
 import subprocess
 import sys
+import threading
+import time
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -32,6 +36,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 from raven.atomic import atomic_write_text  # noqa: E402
+from raven.config import preset as preset_config  # noqa: E402
 from raven.eval.stats import SuccessRate  # noqa: E402
 
 CONDITIONS = ("nominal", "viewpoint", "world-frame")
@@ -45,69 +50,173 @@ class Cell:
     condition: str
 
 
-def run(cmd: list[str], log: Path) -> None:
-    """Run one step, teeing its output into ``log``; a failure stops the experiment."""
-    log.parent.mkdir(parents=True, exist_ok=True)
-    print("$", " ".join(cmd), flush=True)
-    with open(log, "a") as f:
-        proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env={**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")})
-    if proc.returncode:
-        raise SystemExit(f"step failed ({proc.returncode}); see {log}")
+@dataclass
+class CellResult:
+    success: SuccessRate
+    lifted: SuccessRate
 
 
-def collect(args: argparse.Namespace, task: str, viewpoint: bool) -> Path:
-    out = args.out / "data" / f"{task}{'-viewpoint' if viewpoint else ''}"
-    cmd = [sys.executable, str(HERE / "collect.py"), "--task", task, "--episodes", str(max(args.demos)), "--out", str(out),
-           "--workers", str(args.workers), "--seed", str(args.seed), "--no-progress"]
-    if viewpoint:
-        cmd.append("--viewpoint")
-    run(cmd, args.out / "logs" / f"collect-{out.name}.log")
-    return out
+class Experiment:
+    """The experiment's steps and their results; ``run`` schedules them over ``args.jobs`` threads."""
 
+    def __init__(self, args: argparse.Namespace) -> None:
+        self.args = args
+        self.results: dict[Cell, CellResult] = {}
+        self.timings: dict[str, float] = {}
+        self.lock = threading.Lock()
+        self.steps = args.train_steps or preset_config(args.preset).train.steps
+        # several steps at once share the cores: one thread per training, the eval workers split
+        self.threads = 1 if args.jobs > 1 else 0
+        self.eval_workers = max(1, args.workers // args.jobs)
 
-def train(args: argparse.Namespace, dataset: Path, demos: int, policy: str) -> Path:
-    name = f"{policy}-{dataset.name}-{demos}demos"
-    run_dir = args.out / "runs" / name
-    cmd = [sys.executable, str(HERE / "train.py"), "--dataset", str(dataset), "--preset", args.preset, "--policy", policy,
-           f"data.max_episodes={demos}", f"train.run_name={name}", f"train.runs_dir={args.out / 'runs'}",
-           "train.progress=false"]
-    if args.train_steps:
-        cmd.append(f"train.steps={args.train_steps}")
-    run(cmd, args.out / "logs" / f"train-{name}.log")
-    return run_dir
+    # -- steps ---------------------------------------------------------------------------------------
+    def _run(self, name: str, cmd: list[str]) -> None:
+        """Run one step, its output into ``logs/<name>.log``; a failure stops the experiment."""
+        log = self.args.out / "logs" / f"{name}.log"
+        log.parent.mkdir(parents=True, exist_ok=True)
+        print("$", " ".join(cmd), flush=True)
+        start = time.perf_counter()
+        env = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl"), "OMP_NUM_THREADS": os.environ.get("OMP_NUM_THREADS", "1")}
+        with open(log, "a") as f:
+            proc = subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, env=env)
+        if proc.returncode:
+            raise RuntimeError(f"step {name} failed ({proc.returncode}); see {log}")
+        with self.lock:
+            self.timings[name] = round(time.perf_counter() - start, 1)
 
-
-def evaluate(args: argparse.Namespace, run_dir: Path, task: str, condition: str) -> dict:
-    out = run_dir / f"eval-{task}-{condition}"
-    if not (out / "result.json").exists():
-        cmd = [sys.executable, str(HERE / "eval.py"), "--checkpoint", str(run_dir), "--task", task,
-               "--episodes", str(args.eval_episodes), "--workers", str(args.workers), "--out", str(out),
-               "--videos", "1", "--no-progress"]
-        if condition == "viewpoint":
+    def collect(self, task: str, viewpoint: bool) -> Path:
+        out = self.args.out / "data" / f"{task}{'-viewpoint' if viewpoint else ''}"
+        episodes = max(self.args.viewpoint_demos if viewpoint else self.args.demos)
+        cmd = [sys.executable, str(HERE / "collect.py"), "--task", task, "--episodes", str(episodes), "--out", str(out),
+               "--workers", str(self.args.workers), "--seed", str(self.args.seed), "--no-progress"]
+        if viewpoint:
             cmd.append("--viewpoint")
-        if condition == "world-frame":
-            cmd.append("--world-frame")
-        run(cmd, args.out / "logs" / f"eval-{run_dir.name}-{condition}.log")
-    return json.loads((out / "result.json").read_text())
+        self._run(f"collect-{out.name}", cmd)
+        return out
+
+    def train(self, dataset: Path, demos: int, policy: str) -> Path:
+        name = f"{policy}-{dataset.name}-{demos}demos"
+        run_dir = self.args.out / "runs" / name
+        if (run_dir / "checkpoints" / f"step_{self.steps:08d}").is_dir():
+            return run_dir  # finished earlier
+        cmd = [sys.executable, str(HERE / "train.py"), "--dataset", str(dataset), "--preset", self.args.preset,
+               "--policy", policy, f"data.max_episodes={demos}", f"train.run_name={name}",
+               f"train.runs_dir={self.args.out / 'runs'}", f"train.steps={self.steps}", "train.progress=false",
+               f"train.threads={self.threads}", f"train.seed={self.args.seed}"]
+        if self.args.batch_size:
+            cmd.append(f"train.batch_size={self.args.batch_size}")
+        self._run(f"train-{name}", cmd)
+        return run_dir
+
+    def evaluate(self, run_dir: Path, cell: Cell) -> None:
+        out = run_dir / f"eval-{cell.task}-{cell.condition}"
+        if not (out / "result.json").exists():
+            cmd = [sys.executable, str(HERE / "eval.py"), "--checkpoint", str(run_dir), "--task", cell.task,
+                   "--episodes", str(self.args.eval_episodes), "--workers", str(self.eval_workers), "--out", str(out),
+                   "--videos", str(self.args.videos), "--seed", str(self.args.eval_seed), "--no-progress"]
+            if self.args.eval_max_steps:
+                cmd += ["--max-steps", str(self.args.eval_max_steps)]
+            if cell.condition == "viewpoint":
+                cmd.append("--viewpoint")
+            if cell.condition == "world-frame":
+                cmd.append("--world-frame")
+            self._run(f"eval-{run_dir.name}-{cell.condition}", cmd)
+        episodes = json.loads((out / "result.json").read_text())["episodes"]
+        result = CellResult(SuccessRate.from_outcomes([e["success"] for e in episodes]),
+                            SuccessRate.from_outcomes([e.get("lifted", e["success"]) for e in episodes]))
+        with self.lock:
+            self.results[cell] = result
+            print(f"{cell.task} {cell.demos} demos {cell.policy} {cell.condition}: success {result.success}, "
+                  f"lifted {result.lifted}", flush=True)
+            self.write()
+
+    # -- schedule ------------------------------------------------------------------------------------
+    def run(self) -> None:
+        a = self.args
+        start = time.perf_counter()
+        # collection first (it runs its own worker processes), then trainings; each finished training
+        # queues its evaluations behind the remaining trainings
+        datasets: dict[tuple[str, str], Path] = {}
+        for task in a.tasks:
+            datasets[task, "nominal"] = self.collect(task, viewpoint=False)
+            if "viewpoint" in a.conditions and a.viewpoint_demos:
+                datasets[task, "viewpoint"] = self.collect(task, viewpoint=True)
+        trainings: list[tuple[str, int, str, str]] = []  # (task, demos, policy, data)
+        for task in a.tasks:
+            for demos in a.demos:
+                for policy in a.policies:
+                    if any(c != "viewpoint" for c in a.conditions):
+                        trainings.append((task, demos, policy, "nominal"))
+            if (task, "viewpoint") in datasets:
+                for demos in a.viewpoint_demos:
+                    for policy in a.policies:
+                        trainings.append((task, demos, policy, "viewpoint"))
+
+        with ThreadPoolExecutor(max_workers=a.jobs) as pool:
+            evals: list[Future] = []
+
+            def trained(job: tuple[str, int, str, str], future: Future) -> None:
+                if future.exception() is not None:
+                    return
+                task, demos, policy, data = job
+                conditions = ["viewpoint"] if data == "viewpoint" else [c for c in a.conditions if c != "viewpoint"]
+                for condition in conditions:
+                    evals.append(pool.submit(self.evaluate, future.result(), Cell(task, demos, policy, condition)))
+
+            futures = []
+            for job in trainings:
+                future = pool.submit(self.train, datasets[job[0], job[3]], job[1], job[2])
+                future.add_done_callback(lambda f, job=job: trained(job, f))
+                futures.append(future)
+            for future in futures:
+                future.result()  # re-raises a failed training
+            while not all(e.done() for e in evals):
+                time.sleep(1.0)
+            for e in evals:
+                e.result()
+        with self.lock:
+            self.timings["total"] = round(time.perf_counter() - start, 1)
+            self.write()
+        print(self.table())
+
+    # -- outputs -------------------------------------------------------------------------------------
+    def table(self) -> str:
+        a = self.args
+        lines = [
+            f"Success rate, % [95% Wilson interval], and in parentheses how often the task's object was lifted (%), over "
+            f"{a.eval_episodes} seeded episodes; preset `{a.preset}`, {self.steps} training steps"
+            f"{f' at batch {a.batch_size}' if a.batch_size else ''} per policy; viewpoint-"
+            f"perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos)) or 'no'} demonstrations.", ""]
+        header = ["task", "demos"] + [f"{p} {c}" for c in a.conditions for p in a.policies]
+        lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
+        for task in a.tasks:
+            for demos in a.demos:
+                row = [task, str(demos)]
+                for c in a.conditions:
+                    for p in a.policies:
+                        r = self.results.get(Cell(task, demos, p, c))
+                        row.append("–" if r is None else
+                                   f"{100 * r.success.rate:.0f} [{100 * r.success.low:.0f}, {100 * r.success.high:.0f}] "
+                                   f"({100 * r.lifted.rate:.0f})")
+                lines.append("| " + " | ".join(row) + " |")
+        if "total" in self.timings:
+            lines += ["", f"Wall time: {self.timings['total'] / 60:.0f} min on {os.cpu_count()} cores."]
+        return "\n".join(lines) + "\n"
+
+    def write(self) -> None:
+        """Write results.md, results.json and results.png (call with the lock held)."""
+        out = self.args.out
+        out.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(out / "results.md", self.table())
+        rows = [{"task": c.task, "demos": c.demos, "policy": c.policy, "condition": c.condition,
+                 **r.success.to_dict(), "lifted": r.lifted.to_dict()} for c, r in sorted(self.results.items(), key=lambda kv: str(kv[0]))]
+        atomic_write_text(out / "results.json", json.dumps({"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(self.args).items()},
+                                                            "results": rows, "seconds": self.timings}, indent=2))
+        plot(self.results, self.args, out / "results.png")
 
 
-def table(results: dict[Cell, SuccessRate], args: argparse.Namespace) -> str:
-    lines = [f"Success rate, % [95% Wilson interval] over {args.eval_episodes} seeded episodes "
-             f"(preset `{args.preset}`{f', {args.train_steps} training steps' if args.train_steps else ''}).", ""]
-    header = ["task", "demos"] + [f"{p} {c}" for c in CONDITIONS for p in args.policies]
-    lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
-    for task in args.tasks:
-        for demos in args.demos:
-            row = [task, str(demos)]
-            for c in CONDITIONS:
-                for p in args.policies:
-                    r = results.get(Cell(task, demos, p, c))
-                    row.append("" if r is None else f"{100 * r.rate:.0f} [{100 * r.low:.0f}, {100 * r.high:.0f}]")
-            lines.append("| " + " | ".join(row) + " |")
-    return "\n".join(lines) + "\n"
-
-
-def plot(results: dict[Cell, SuccessRate], args: argparse.Namespace, path: Path) -> None:
+def plot(results: dict[Cell, CellResult], args: argparse.Namespace, path: Path) -> None:
+    """Grouped bars: one group per (task, demos), one bar per (policy, condition); lifted rates as outlines."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -115,22 +224,28 @@ def plot(results: dict[Cell, SuccessRate], args: argparse.Namespace, path: Path)
     import numpy as np
 
     groups = [(t, d) for t in args.tasks for d in args.demos]
-    series = [(p, c) for c in CONDITIONS for p in args.policies]
+    series = [(p, c) for c in args.conditions for p in args.policies]
     width = 0.8 / len(series)
-    fig, ax = plt.subplots(figsize=(max(6, 1.6 * len(groups)), 3.5))
+    colors = plt.rcParams["axes.prop_cycle"].by_key()["color"]
+    fig, ax = plt.subplots(figsize=(max(6, 1.8 * len(groups)), 3.8))
     for k, (p, c) in enumerate(series):
         rates = [results.get(Cell(t, d, p, c)) for t, d in groups]
         x = np.arange(len(groups)) + (k - (len(series) - 1) / 2) * width
-        y = [100 * r.rate if r else 0 for r in rates]
-        err = np.array([[100 * (r.rate - r.low), 100 * (r.high - r.rate)] if r else [0, 0] for r in rates]).T
-        ax.bar(x, y, width, yerr=err, capsize=2, label=f"{p} / {c}")
+        y = [100 * r.success.rate if r else 0 for r in rates]
+        lifted = [100 * r.lifted.rate if r else 0 for r in rates]
+        err = np.array([[100 * (r.success.rate - r.success.low), 100 * (r.success.high - r.success.rate)] if r else [0, 0]
+                        for r in rates]).T
+        color = colors[k % len(colors)]
+        ax.bar(x, lifted, width, fill=False, edgecolor=color, linestyle=":", linewidth=1)
+        ax.bar(x, y, width, yerr=err.tolist(), capsize=2, color=color, label=f"{p} / {c}")
     ax.set_xticks(range(len(groups)), [f"{t}\n{d} demos" for t, d in groups], fontsize=8)
-    ax.set_ylabel("success rate (%)")
+    ax.set_ylabel("success rate (%)\n(dotted: object lifted)")
     ax.set_ylim(0, 105)
-    ax.legend(fontsize=7, ncol=len(CONDITIONS))
+    ax.legend(fontsize=7, ncol=len(args.conditions))
     fig.tight_layout()
     tmp = path.with_name(f".{path.name}.tmp.png")
     fig.savefig(tmp, dpi=120)
+    plt.close(fig)
     os.replace(tmp, path)
 
 
@@ -139,38 +254,29 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--preset", default="cpu-small", choices=["cpu-small", "paper"])
     p.add_argument("--tasks", nargs="+", default=["Stack", "PickPlaceCan", "NutAssemblySquare"])
     p.add_argument("--demos", nargs="+", type=int, default=[10, 50])
+    p.add_argument("--viewpoint-demos", nargs="*", type=int, default=None,
+                   help="demonstration counts of the viewpoint condition (default: the largest of --demos)")
     p.add_argument("--policies", nargs="+", default=["raven", "diffpo"], choices=["raven", "diffpo"])
     p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
-    p.add_argument("--train-steps", type=int, default=None, help="training steps per run (default: the preset's)")
-    p.add_argument("--eval-episodes", type=int, default=20)
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--train-steps", type=int, default=None, help="training steps per run (default: 1000 for cpu-small, else the preset's)")
+    p.add_argument("--batch-size", type=int, default=None, help="training batch size (default: 16 for cpu-small, else the preset's)")
+    p.add_argument("--eval-episodes", type=int, default=10)
+    p.add_argument("--eval-seed", type=int, default=100_000, help="first evaluation seed (unseen by the demonstrations)")
+    p.add_argument("--eval-max-steps", type=int, default=None, help="episode step limit (default: the task's)")
+    p.add_argument("--videos", type=int, default=1, help="rollout videos per evaluation")
+    p.add_argument("--workers", type=int, default=2, help="worker processes of collection and evaluation")
+    p.add_argument("--jobs", type=int, default=2, help="training and evaluation steps run at once")
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--out", type=Path, default=Path("runs/experiment"))
     args = p.parse_args(argv)
-
-    results: dict[Cell, SuccessRate] = {}
-    for task in args.tasks:
-        datasets = {"nominal": collect(args, task, viewpoint=False)}
-        if "viewpoint" in args.conditions:
-            datasets["viewpoint"] = collect(args, task, viewpoint=True)
-        for demos in args.demos:
-            for policy in args.policies:
-                runs = {"nominal": train(args, datasets["nominal"], demos, policy)}
-                if "viewpoint" in args.conditions:
-                    runs["viewpoint"] = train(args, datasets["viewpoint"], demos, policy)
-                for condition in args.conditions:
-                    run_dir = runs["viewpoint" if condition == "viewpoint" else "nominal"]
-                    payload = evaluate(args, run_dir, task, condition)
-                    outcomes = [e["success"] for e in payload["episodes"]]
-                    results[Cell(task, demos, policy, condition)] = SuccessRate.from_outcomes(outcomes)
-                    print(f"{task} {demos} demos {policy} {condition}: {results[Cell(task, demos, policy, condition)]}", flush=True)
-        markdown = table(results, args)
-        args.out.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(args.out / "results.md", markdown)
-        atomic_write_text(args.out / "results.json", json.dumps(
-            [{"task": c.task, "demos": c.demos, "policy": c.policy, "condition": c.condition, **r.to_dict()} for c, r in results.items()], indent=2))
-        plot(results, args, args.out / "results.png")
-    print(table(results, args))
+    if args.viewpoint_demos is None:
+        args.viewpoint_demos = [max(args.demos)]
+    if args.preset == "cpu-small":  # the grid's budget on a 2-core CPU: 18 trainings in about half an hour
+        args.train_steps = args.train_steps or 1000
+        args.batch_size = args.batch_size or 16
+    if args.jobs < 1 or args.workers < 1:
+        p.error("--jobs and --workers must be at least 1")
+    Experiment(args).run()
 
 
 if __name__ == "__main__":

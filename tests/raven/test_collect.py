@@ -84,3 +84,38 @@ def test_collect_rejects_a_mismatched_dataset(tmp_path):
         collect("Lift", 0, out, progress=False)
     with pytest.raises(ValueError, match="task"):
         collect("Nope", 1, out, progress=False)
+
+
+def test_a_worker_that_cannot_build_its_environment_fails_the_collection(tmp_path):
+    """The error of a worker's environment reaches the caller (a pool initializer failure would respawn
+    workers forever and hang the collection)."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "examples" / "raven" / "collect.py"
+    proc = subprocess.run([sys.executable, str(script), "--task", "Lift", "--episodes", "1", "--out", str(tmp_path / "x"),
+                           "--workers", "1", "--cameras", "no_such_camera", "--no-progress"],
+                          capture_output=True, text=True, timeout=300)
+    assert proc.returncode != 0
+    assert "no_such_camera" in proc.stderr
+
+
+@pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift"])
+def test_every_task_has_a_work_surface_for_the_viewpoint_pivot(task):
+    from raven.sim.env import make
+    from raven.sim.viewpoint import agentview_perturber, work_surface_height
+
+    env = make(task, render=False, seed=0)
+    try:
+        env.reset(seed=0)
+        height = work_surface_height(env.env)
+        assert 0.5 < height < 1.2  # the table top or the bins, about 0.8 m above the floor
+        perturber = agentview_perturber(env)
+        assert abs(perturber.pivot[2] - height) < 1e-9
+        yaw, pitch = perturber.perturb(env.sim, np.random.default_rng(0))
+        assert abs(yaw) <= np.deg2rad(40) + 1e-12 and abs(pitch) <= np.deg2rad(20) + 1e-12
+    finally:
+        env.close()
+    with pytest.raises(ValueError, match="robosuite_env"):
+        work_surface_height(object())

@@ -67,6 +67,39 @@ def test_no_render_observations_have_camera_parameters_only(lift_fast):
         lift_fast.render("agentview")
 
 
+
+def test_a_step_can_skip_its_frames(lift):
+    lift.reset(seed=0)
+    hold = lift.hold_action()
+    skipped, *_ = lift.step(hold, render=False)
+    assert all("rgb" not in cam and cam["extrinsics"].shape == (4, 4) for cam in skipped["cameras"].values())
+    rendered, *_ = lift.step(hold)
+    assert all(cam["rgb"].shape == (H, W, 3) for cam in rendered["cameras"].values())
+
+
+@pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare", "TwoArmLift"])
+def test_object_lifted_tracks_the_task_object(task):
+    env = make(task, render=False, seed=0)
+    try:
+        env.reset(seed=0)
+        assert not env.object_lifted()
+        body = env.spec.object_body(env.env)
+        model = env.sim.model
+        joint = model.joint_id2name(model.body_jntadr[model.body_name2id(body)])  # the object's free joint
+        qpos = env.sim.data.get_joint_qpos(joint).copy()
+        qpos[2] += 0.03
+        env.sim.data.set_joint_qpos(joint, qpos)
+        env.sim.forward()
+        assert not env.object_lifted()  # 3 cm: below the 4 cm threshold
+        qpos[2] += 0.03
+        env.sim.data.set_joint_qpos(joint, qpos)
+        env.sim.forward()
+        assert env.object_lifted()
+        env.reset(seed=1)  # the reference height is the new episode's
+        assert not env.object_lifted()
+    finally:
+        env.close()
+
 def test_seeded_reset_is_reproducible(lift_fast):
     def cube():
         return np.array(lift_fast.sim.data.body_xpos[lift_fast.env.cube_body_id])

@@ -127,3 +127,29 @@ def test_collect_with_viewpoint_perturbation_records_moved_cameras(tmp_path):
         np.testing.assert_allclose(extrinsics[0], extrinsics[-1], atol=1e-12)  # fixed within an episode
         poses.append(extrinsics[0])
     assert np.abs(poses[0] - poses[1]).max() > 1e-3  # a new viewpoint per episode
+
+
+@pytest.mark.slow
+def test_experiment_runs_every_step_and_resumes(tmp_path):
+    """experiment.py on a tiny grid: collection, two policies, three conditions, the table, the plot; a second
+    run finds every step done and only rewrites the outputs."""
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    argv = ["--tasks", "Lift", "--demos", "2", "--train-steps", "2", "--eval-episodes", "2", "--eval-max-steps", "8",
+            "--videos", "0", "--workers", "1", "--jobs", "2", "--out", str(tmp_path)]
+    experiment.main(argv)
+    saved = json.loads((tmp_path / "results.json").read_text())
+    cells = {(r["policy"], r["condition"]) for r in saved["results"]}
+    assert cells == {(p, c) for p in ("raven", "diffpo") for c in ("nominal", "viewpoint", "world-frame")}
+    assert all(r["trials"] == 2 and r["successes"] == 0 for r in saved["results"])  # 2 training steps lift nothing
+    table = (tmp_path / "results.md").read_text()
+    assert "| Lift | 2 |" in table and "raven world-frame" in table and "Wall time" in table
+    assert (tmp_path / "results.png").stat().st_size > 0
+    for data in ("Lift", "Lift-viewpoint"):
+        assert len(list((tmp_path / "data" / data / "episodes").iterdir())) == 2
+    steps = set(saved["seconds"])
+    experiment.main(argv)  # resumes: nothing is collected, trained or evaluated again
+    again = json.loads((tmp_path / "results.json").read_text())
+    assert set(again["seconds"]) - {"total"} <= {k for k in steps if k.startswith("collect")}
+    assert again["results"] == saved["results"]

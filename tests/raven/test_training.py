@@ -179,6 +179,48 @@ def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset,
         policy.select_action({"cameras": {}, "robots": obs[0]["robots"]})
 
 
+
+def test_policy_reads_frames_only_when_a_prediction_needs_them(dataset, tmp_path):
+    """needs_frames() is True exactly for the To = 2 observations before each prediction; the others may come
+    without rgb and give the same actions; a prediction from a history without frames is refused by name."""
+    cfg = tiny_config(dataset, tmp_path)
+    ds = SequenceDataset(dataset, crop=36, train=False)
+    describe_dataset(cfg, ds)
+    model = RavenModel(cfg)
+    fit_normalizer(model, ds)
+    save_model(tmp_path / "ckpt", model.state_dict(), cfg)
+    obs, _ = make_episode(np.random.default_rng(2), size=40)
+
+    def strip(o):
+        return {"cameras": {c: {k: v for k, v in cam.items() if k != "rgb"} for c, cam in o["cameras"].items()},
+                "robots": o["robots"]}
+
+    def rollout(lazy):
+        policy = load_policy(tmp_path / "ckpt")
+        policy.reset()
+        policy.generator = torch.Generator().manual_seed(0)
+        needed, actions = [], []
+        for t in range(18):
+            needed.append(policy.needs_frames())
+            actions.append(policy.select_action(obs[t] if needed[-1] or not lazy else strip(obs[t])))
+        return needed, actions
+
+    needed, full = rollout(lazy=False)
+    assert [t for t, n in enumerate(needed) if n] == [0, 7, 8, 15, 16]  # predictions at 0, 8, 16 read t-1 and t
+    _, lazy = rollout(lazy=True)
+    for a, b in zip(full, lazy):
+        np.testing.assert_array_equal(a["robot0"]["target_pos"], b["robot0"]["target_pos"])
+
+    policy = load_policy(tmp_path / "ckpt")
+    policy.reset()
+    policy.select_action(obs[0])
+    policy.select_action(strip(obs[1]))  # not needed: a placeholder
+    with pytest.raises(ValueError, match="without 'rgb' frames"):
+        policy.predict_action_chunk(obs[2])
+    policy.reset()
+    with pytest.raises(ValueError, match="no 'rgb' frame"):
+        policy.select_action(strip(obs[0]))  # the first observation is always read
+
 def test_two_arm_dataset_trains_and_deploys(tmp_path):
     """Two arms end to end: both arms' actions are learned and returned by the policy."""
     data = write_synthetic_dataset(tmp_path / "two_arms", episodes=2, steps=8, size=40, num_arms=2, seed=5)

@@ -97,14 +97,25 @@ class RavenPolicy:
     def select_action(self, obs: Mapping[str, Any]) -> dict[str, dict[str, np.ndarray]]:
         """The next action to execute: ``{arm: {"target_pos" (3,), "target_quat_wxyz" (4,), "gripper" (1,)}}``.
 
-        Predicts a new chunk whenever the queue of ``n_action_steps`` actions is empty.
+        Predicts a new chunk whenever the queue of ``n_action_steps`` actions is empty. An observation that no
+        prediction will read (:meth:`needs_frames` was ``False``) may come without ``"rgb"`` frames.
         """
-        self._push(obs)
+        self._push(obs, needed=self.needs_frames())
         if not self._actions:
             chunk = self._predict(None)
             for k in range(self.n_action_steps):
                 self._actions.append({arm: {f: v[k] for f, v in fields.items()} for arm, fields in chunk.items()})
         return self._actions.popleft()
+
+    def needs_frames(self) -> bool:
+        """Whether the observation of the next :meth:`select_action` call feeds a prediction.
+
+        A chunk is predicted from the last ``To`` observations when the action queue runs empty, so with
+        ``q`` queued actions the next observation is read iff ``q < To``. Otherwise it leaves the history before
+        the next prediction, and the caller may skip rendering its frames (closed-loop evaluation does:
+        ``To = 2`` of every ``n_action_steps = 8`` steps are rendered).
+        """
+        return len(self._actions) < (self._obs.maxlen or 1)
 
     # -- internals ---------------------------------------------------------------------------------
     def preprocess(self, obs: Mapping[str, Any]) -> dict[str, Any]:
@@ -118,6 +129,10 @@ class RavenPolicy:
         missing = [r for r in mc.robots if r not in obs["robots"]]
         if missing:
             raise ValueError(f"obs: robots {missing} missing; the policy was trained with {list(mc.robots)}")
+        no_frames = [c for c in mc.cameras if "rgb" not in obs["cameras"][c]]
+        if no_frames:
+            raise ValueError(f"obs: cameras {no_frames} have no 'rgb' frame, and this observation feeds a prediction "
+                             "(render it whenever needs_frames() is True)")
         obs = {"cameras": {c: obs["cameras"][c] for c in mc.cameras}, "robots": obs["robots"]}
         if self.config.data.resize:
             obs = resize_observation(obs, self.config.data.resize)
@@ -140,7 +155,11 @@ class RavenPolicy:
         robots = {r: {k: f64(obs["robots"][r][k]) for k in ("eef_pos", "eef_quat_wxyz", "gripper")} for r in mc.robots}
         return {"cameras": cams, "robots": robots}
 
-    def _push(self, obs: Mapping[str, Any]) -> None:
+    def _push(self, obs: Mapping[str, Any], needed: bool = True) -> None:
+        if not needed and self._obs and any("rgb" not in cam for cam in obs.get("cameras", {}).values()):
+            # no frames, and evicted from the history before the next prediction: keep a placeholder
+            self._obs.append(None)
+            return
         step = self.preprocess(obs)
         if not self._obs:
             for _ in range(self._obs.maxlen or 1):
@@ -153,6 +172,9 @@ class RavenPolicy:
         if not self._obs:
             raise ValueError("obs: no observation yet; call predict_action_chunk or select_action with one")
         steps = list(self._obs)
+        if any(s is None for s in steps):
+            raise ValueError("obs: the history holds observations without 'rgb' frames (passed while needs_frames() "
+                             "was False); a prediction needs the last To observations with frames")
 
         def stack(get):
             return torch.stack([get(s) for s in steps], 0).unsqueeze(0).to(self.device)

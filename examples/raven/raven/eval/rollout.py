@@ -70,6 +70,7 @@ class EpisodeResult:
     steps: int
     seconds: float
     video: str | None = None
+    lifted: bool = False  # the task's object was lifted at some step (its first stage; RavenSimEnv.object_lifted)
     extra: dict[str, Any] = field(default_factory=dict)
 
 
@@ -121,8 +122,9 @@ def run_episode(
 
         policy.generator = torch.Generator(device=getattr(policy, "device", "cpu")).manual_seed(seed)
     frames: list[np.ndarray] = []
-    success = False
+    success = lifted = False
     steps = 0
+    track_lift = hasattr(env, "object_lifted")
     for steps in range(1, max_steps + 1):
         action = policy.select_action(obs)
         if video_path is not None:
@@ -137,25 +139,28 @@ def run_episode(
             else:
                 image = np.repeat(np.repeat(image, 4, 0), 4, 1)
             frames.append(image)
-        obs, _, _, info = env.step(action)
+        # render only what the policy will read (2 of every 8 steps), or every frame for a video
+        render = video_path is not None or not hasattr(policy, "needs_frames") or policy.needs_frames()
+        obs, _, _, info = env.step(action, render=render)
+        lifted = lifted or (track_lift and env.object_lifted())
         if info.get("success", False):
             success = True
             break
     video = None
     if video_path is not None and frames:
         video = str(write_video(frames, video_path))
-    return EpisodeResult(seed=seed, success=success, steps=steps, seconds=time.perf_counter() - start, video=video)
+    return EpisodeResult(seed=seed, success=success, steps=steps, seconds=time.perf_counter() - start, video=video,
+                         lifted=lifted or success)
 
 
 def _viewpoint_perturber() -> Callable[[Any, np.random.Generator], None]:
-    from raven.sim.viewpoint import CameraPerturber, ViewpointRange
+    from raven.sim.viewpoint import agentview_perturber
 
     state: dict[str, Any] = {}
 
     def perturb(env: Any, rng: np.random.Generator) -> None:
         if "p" not in state:
-            table = float(getattr(env.env, "table_offset", (0.0, 0.0, 0.8))[2])
-            state["p"] = CameraPerturber(env.sim, "agentview", ViewpointRange(), plane_height=table)
+            state["p"] = agentview_perturber(env)
         state["p"].perturb(env.sim, rng)
 
     return perturb

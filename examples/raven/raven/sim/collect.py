@@ -104,17 +104,25 @@ def _worker_init(config: dict[str, Any]) -> None:
     )
     _WORKER["env"] = env
     if config.get("viewpoint"):
-        from raven.sim.viewpoint import CameraPerturber, ViewpointRange
+        from raven.sim.viewpoint import agentview_perturber
 
-        _WORKER["perturber"] = CameraPerturber(
-            env.sim, "agentview", ViewpointRange(), plane_height=float(env.env.table_offset[2])
-        )
+        _WORKER["perturber"] = agentview_perturber(env)
     _WORKER["writer"] = DatasetWriter(config["out"], compression=config["compression"])
     _WORKER["config"] = config
 
 
+def _worker_configure(config: dict[str, Any]) -> None:
+    """Pool initializer: only stores the config. The environment is built by the first task, so a failure there
+    (a bad task option, no EGL) reaches the parent through the task's result instead of making the pool
+    respawn failing workers forever."""
+    _WORKER["pending_config"] = config
+
+
 def _worker_run(seed: int) -> EpisodeOutcome:
     from raven.sim.experts import make_expert, run_episode
+
+    if "env" not in _WORKER:
+        _worker_init(_WORKER["pending_config"])
 
     env = _WORKER["env"]
     writer = _WORKER["writer"]
@@ -348,7 +356,7 @@ def collect(
                 _worker_close()
         else:
             ctx = mp.get_context(start_method)
-            with ctx.Pool(processes=workers, initializer=_worker_init, initargs=(config,)) as pool:
+            with ctx.Pool(processes=workers, initializer=_worker_configure, initargs=(config,)) as pool:
                 pending: list[Any] = []
                 while True:
                     # keep at most `workers` episodes in flight, and no more than could still be needed

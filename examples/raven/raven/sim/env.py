@@ -29,7 +29,9 @@ command. Two modes:
     No rate limit: far targets produce large torques.
 
 Rendering can be switched off (``render=False``) for fast expert development: observations then carry the camera
-parameters but no ``"rgb"``. Corrupted frames (pure noise, seen rarely with EGL on Mesa) are detected and re-rendered
+parameters but no ``"rgb"``. A rendering environment can also skip the frames of single steps
+(``step(action, render=False)``): closed-loop evaluation renders only the observations a policy will read
+(:meth:`raven.policy.RavenPolicy.needs_frames`). Corrupted frames (pure noise, seen rarely with EGL on Mesa) are detected and re-rendered
 (:func:`raven.sim.cameras.render_rgb`).
 """
 
@@ -136,8 +138,10 @@ class RavenSimEnv:
         control_mode: ``"delta"`` or ``"absolute"`` (see the module docstring).
         control_freq: control steps per second (robosuite's default 20 Hz).
         horizon: steps after which :meth:`step` reports ``done``; ``None`` takes the task default.
-        fast_render: disable MuJoCo's offscreen multisampling (``model.vis.quality.offsamples = 0``), about twice
-            as fast on a CPU renderer at the cost of aliased edges.
+        fast_render: disable MuJoCo's offscreen multisampling (``model.vis.quality.offsamples = 0``) and planar
+            reflections (the table's; ``mjRND_REFLECTION``), about four times as fast on a CPU renderer (Mesa
+            llvmpipe: 51 -> 22 ms for two 84 x 84 frames of Stack) at the cost of aliased edges and no mirror
+            image in the table top (mean change 0.5 / 255 per pixel).
         max_render_retries: re-renders of a corrupted frame before giving up.
         env_kwargs: extra keyword arguments for ``robosuite.make`` (e.g. ``env_configuration``).
 
@@ -261,7 +265,7 @@ class RavenSimEnv:
         self.robot_names: list[str] = [a.name for a in self._arms]
 
         if self.render_enabled and fast_render:
-            self._disable_multisampling()
+            self._configure_fast_render()
 
     # ------------------------------------------------------------------ properties
     @property
@@ -280,13 +284,16 @@ class RavenSimEnv:
         return {name: "pinhole" for name in self.camera_names}
 
     # ------------------------------------------------------------------ rendering
-    def _disable_multisampling(self) -> None:
+    def _configure_fast_render(self) -> None:
+        import mujoco
+
         ctx = self.env.sim._render_context_offscreen
         self.env.sim.model.vis.quality.offsamples = 0
         if ctx is not None:
             ctx.gl_ctx.make_current()
             ctx.con.free()
             ctx._set_mujoco_context_and_buffers()
+            ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
     def _render_opengl(self, camera_name: str, height: int, width: int) -> np.ndarray:
         return self.env.sim.render(camera_name=camera_name, height=height, width=width)
@@ -311,11 +318,15 @@ class RavenSimEnv:
         )
 
     # ------------------------------------------------------------------ observations
-    def observe(self) -> dict[str, Any]:
-        """The observation of the current sim state (call ``sim.forward()`` first after editing the state)."""
+    def observe(self, render: bool = True) -> dict[str, Any]:
+        """The observation of the current sim state (call ``sim.forward()`` first after editing the state).
+
+        Args:
+            render: include the ``"rgb"`` frames (when the environment renders at all); ``False`` skips them.
+        """
         sim = self.env.sim
         cams = _cam.camera_parameters(sim, self.camera_names, self.height, self.width)
-        if self.render_enabled:
+        if self.render_enabled and render:
             for name in self.camera_names:
                 cams[name]["rgb"] = self.render(name)
         robots = {}
@@ -355,7 +366,25 @@ class RavenSimEnv:
         self.env.reset()
         self.env.sim.forward()
         self._steps = 0
+        self._object_start_height = self._object_height()
         return self.observe()
+
+    # ------------------------------------------------------------------ task progress
+    def _object_height(self) -> float | None:
+        body = self.spec.object_body(self.env) if self.spec.object_body is not None else None
+        if body is None:
+            return None
+        return float(self.env.sim.data.body_xpos[self.env.sim.model.body_name2id(body)][2])
+
+    def object_lifted(self, threshold: float = 0.04) -> bool:
+        """Whether the task's manipulated object (:attr:`TaskSpec.object_body`) is at least ``threshold`` metres
+        above its height at the last reset: the first stage of every task here (grasped and lifted), reported next
+        to the success rate where full success is rare."""
+        start = getattr(self, "_object_start_height", None)
+        if start is None:
+            return False
+        height = self._object_height()
+        return height is not None and height - start >= threshold
 
     def command(self, action: dict[str, dict[str, Any]]) -> np.ndarray:
         """The robosuite action vector that drives every arm toward its absolute target this step."""
@@ -406,8 +435,12 @@ class RavenSimEnv:
                 vec /= peak
         return np.concatenate([dpos, drot])
 
-    def step(self, action: dict[str, dict[str, Any]]) -> tuple[dict[str, Any], float, bool, dict[str, Any]]:
+    def step(self, action: dict[str, dict[str, Any]], render: bool = True) -> tuple[dict[str, Any], float, bool, dict[str, Any]]:
         """Drive every arm toward its absolute target for one control step.
+
+        Args:
+            action: ``{robot: {"target_pos", "target_quat_wxyz", "gripper"}}`` (world frame).
+            render: render the frames of the returned observation (``False``: camera parameters only).
 
         Returns:
             ``(obs, reward, done, info)``: ``done`` once the task succeeds or the horizon is reached;
@@ -419,7 +452,7 @@ class RavenSimEnv:
         self.env.sim.forward()
         self._steps += 1
         success = self.check_success()
-        obs = self.observe()
+        obs = self.observe(render=render)
         done = success or self._steps >= self.horizon
         return obs, float(reward), bool(done), {"success": success, "steps": self._steps}
 

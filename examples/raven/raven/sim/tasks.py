@@ -8,7 +8,7 @@ episode measured here (``expert_steps`` is the median over 20 seeded episodes at
 from __future__ import annotations
 
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Callable
 
 __all__ = ["TASKS", "TaskSpec", "get_task", "task_names"]
 
@@ -25,6 +25,8 @@ class TaskSpec:
         horizon: step limit of an episode.
         expert_steps: median episode length of the scripted expert (measured), for reference.
         env_kwargs: extra ``robosuite.make`` arguments.
+        object_body: the robosuite environment -> name of the body of the object the task manipulates (the cube,
+            cube A, the can, the nut, the pot); :meth:`raven.sim.env.RavenSimEnv.object_lifted` tracks its height.
     """
 
     name: str
@@ -34,6 +36,7 @@ class TaskSpec:
     horizon: int
     expert_steps: int
     env_kwargs: dict[str, Any] = field(default_factory=dict)
+    object_body: Callable[[Any], str] | None = field(default=None, compare=False)
 
 
 _SINGLE = ("agentview", "robot0_eye_in_hand")
@@ -42,11 +45,13 @@ _TWO = ("agentview", "robot0_eye_in_hand", "robot1_eye_in_hand")
 TASKS: dict[str, TaskSpec] = {
     spec.name: spec
     for spec in (
-        TaskSpec("Lift", "Lift", 1, _SINGLE, horizon=120, expert_steps=41),
-        TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=200, expert_steps=85),
-        TaskSpec("PickPlaceCan", "PickPlaceCan", 1, _SINGLE, horizon=350, expert_steps=166),
-        TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=320, expert_steps=141),
-        TaskSpec("TwoArmLift", "TwoArmLift", 2, _TWO, horizon=150, expert_steps=62),
+        TaskSpec("Lift", "Lift", 1, _SINGLE, horizon=120, expert_steps=41, object_body=lambda e: e.cube.root_body),
+        TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=200, expert_steps=85, object_body=lambda e: e.cubeA.root_body),
+        TaskSpec("PickPlaceCan", "PickPlaceCan", 1, _SINGLE, horizon=350, expert_steps=166,
+                 object_body=lambda e: e.objects[e.object_id].root_body),
+        TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=320, expert_steps=141,
+                 object_body=lambda e: e.nuts[e.nut_id].root_body),
+        TaskSpec("TwoArmLift", "TwoArmLift", 2, _TWO, horizon=150, expert_steps=62, object_body=lambda e: e.pot.root_body),
     )
 }
 

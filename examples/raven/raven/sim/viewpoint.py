@@ -16,7 +16,8 @@ import numpy as np
 
 from raven.sim.cameras import camera_extrinsics
 
-__all__ = ["ViewpointRange", "orbit_pose", "optical_axis_pivot", "set_camera_pose", "CameraPerturber"]
+__all__ = ["ViewpointRange", "orbit_pose", "optical_axis_pivot", "set_camera_pose", "CameraPerturber", "work_surface_height",
+           "agentview_perturber"]
 
 # MuJoCo (OpenGL) camera axes vs OpenCV: x same, y and z flipped.
 _CV_TO_GL = np.diag([1.0, -1.0, -1.0])
@@ -126,3 +127,21 @@ class CameraPerturber:
     def restore(self, sim: Any) -> None:
         """Put the camera back at its original pose."""
         set_camera_pose(sim, self.camera_name, self.original)
+
+
+def work_surface_height(robosuite_env: Any) -> float:
+    """Height (world z, metres) of the surface the task's objects rest on: the table top (``table_offset``) of
+    the table tasks, the bins' floor level (``bin1_pos``) of the pick-and-place tasks."""
+    for attr in ("table_offset", "bin1_pos"):
+        value = getattr(robosuite_env, attr, None)
+        if value is not None:
+            return float(np.asarray(value, dtype=np.float64)[2])
+    raise ValueError(f"robosuite_env: {type(robosuite_env).__name__} has neither table_offset nor bin1_pos; "
+                     "pass the pivot plane's height to CameraPerturber yourself")
+
+
+def agentview_perturber(env: Any, viewpoint_range: ViewpointRange | None = None) -> CameraPerturber:
+    """The paper's viewpoint perturbation of a :class:`~raven.sim.env.RavenSimEnv`: its ``agentview`` camera,
+    orbited about the point where its optical axis meets the task's work surface."""
+    return CameraPerturber(env.sim, "agentview", viewpoint_range or ViewpointRange(),
+                           plane_height=work_surface_height(env.env))

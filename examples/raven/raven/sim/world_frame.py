@@ -107,8 +107,8 @@ class WorldFrameWrapper:
             self.g = random_world_transform(self.rng, self.max_translation)
         return transform_observation(self.env.reset(*args, **kwargs), self.g)
 
-    def step(self, action: dict[str, Any]) -> tuple:
-        result = self.env.step(transform_action(action, np.linalg.inv(self.g)))
+    def step(self, action: dict[str, Any], **kwargs: Any) -> tuple:
+        result = self.env.step(transform_action(action, np.linalg.inv(self.g)), **kwargs)
         return (transform_observation(result[0], self.g), *result[1:])
 
     def __getattr__(self, name: str) -> Any:
