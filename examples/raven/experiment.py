@@ -62,7 +62,10 @@ class Experiment:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
         self.results: dict[Cell, CellResult] = {}
-        self.timings: dict[str, float] = {}
+        self.timings: dict[str, float] = {}  # seconds per step, kept across resumed invocations
+        previous = args.out / "results.json"
+        if previous.exists():
+            self.timings = {k: v for k, v in json.loads(previous.read_text()).get("seconds", {}).items() if k != "total"}
         self.lock = threading.Lock()
         self.steps = args.train_steps or preset_config(args.preset).train.steps
         # several steps at once share the cores: one thread per training, the eval workers split
@@ -82,7 +85,8 @@ class Experiment:
         if proc.returncode:
             raise RuntimeError(f"step {name} failed ({proc.returncode}); see {log}")
         with self.lock:
-            self.timings[name] = round(time.perf_counter() - start, 1)
+            # a resumed step only does what is left: its times add up
+            self.timings[name] = round(self.timings.get(name, 0.0) + time.perf_counter() - start, 1)
 
     def collect(self, task: str, viewpoint: bool) -> Path:
         out = self.args.out / "data" / f"{task}{'-viewpoint' if viewpoint else ''}"
@@ -168,12 +172,16 @@ class Experiment:
                 future = pool.submit(self.train, datasets[job[0], job[3]], job[1], job[2])
                 future.add_done_callback(lambda f, job=job: trained(job, f))
                 futures.append(future)
-            for future in futures:
-                future.result()  # re-raises a failed training
-            while not all(e.done() for e in evals):
+            while True:  # stop at the first failed step (its log names the cause)
+                steps = futures + list(evals)
+                failed = [f for f in steps if f.done() and f.exception() is not None]
+                if failed:
+                    for f in steps:
+                        f.cancel()
+                    raise failed[0].exception()
+                if all(f.done() for f in steps):
+                    break
                 time.sleep(1.0)
-            for e in evals:
-                e.result()
         with self.lock:
             self.timings["total"] = round(time.perf_counter() - start, 1)
             self.write()
@@ -200,7 +208,10 @@ class Experiment:
                                    f"({100 * r.lifted.rate:.0f})")
                 lines.append("| " + " | ".join(row) + " |")
         if "total" in self.timings:
-            lines += ["", f"Wall time: {self.timings['total'] / 60:.0f} min on {os.cpu_count()} cores."]
+            spent = {kind: sum(v for k, v in self.timings.items() if k.startswith(kind)) for kind in ("collect", "train", "eval")}
+            lines += ["", f"Step times in minutes, summed over the {a.jobs} parallel jobs: collection {spent['collect'] / 60:.0f}, "
+                          f"training {spent['train'] / 60:.0f}, evaluation {spent['eval'] / 60:.0f}; this invocation "
+                          f"{self.timings['total'] / 60:.0f} min of wall time on {os.cpu_count()} cores."]
         return "\n".join(lines) + "\n"
 
     def write(self) -> None:
@@ -234,7 +245,7 @@ def plot(results: dict[Cell, CellResult], args: argparse.Namespace, path: Path) 
         y = [100 * r.success.rate if r else 0 for r in rates]
         lifted = [100 * r.lifted.rate if r else 0 for r in rates]
         err = np.array([[100 * (r.success.rate - r.success.low), 100 * (r.success.high - r.success.rate)] if r else [0, 0]
-                        for r in rates]).T
+                        for r in rates]).T.clip(min=0.0)
         color = colors[k % len(colors)]
         ax.bar(x, lifted, width, fill=False, edgecolor=color, linestyle=":", linewidth=1)
         ax.bar(x, y, width, yerr=err.tolist(), capsize=2, color=color, label=f"{p} / {c}")

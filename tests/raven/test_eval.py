@@ -25,6 +25,12 @@ def test_wilson_interval_matches_published_values(successes, trials, expected):
     assert high == pytest.approx(expected[1], abs=5e-4)
 
 
+@pytest.mark.parametrize("trials", [1, 2, 7, 10, 20, 50, 333])
+def test_wilson_interval_is_exact_at_zero_and_all_successes(trials):
+    assert wilson_interval(0, trials)[0] == 0.0  # not 1e-17 above the rate: error bars stay non-negative
+    assert wilson_interval(trials, trials)[1] == 1.0
+
+
 def test_wilson_interval_contains_rate_and_shrinks():
     wide = wilson_interval(7, 10)
     narrow = wilson_interval(70, 100)

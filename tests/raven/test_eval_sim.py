@@ -144,12 +144,14 @@ def test_experiment_runs_every_step_and_resumes(tmp_path):
     assert cells == {(p, c) for p in ("raven", "diffpo") for c in ("nominal", "viewpoint", "world-frame")}
     assert all(r["trials"] == 2 and r["successes"] == 0 for r in saved["results"])  # 2 training steps lift nothing
     table = (tmp_path / "results.md").read_text()
-    assert "| Lift | 2 |" in table and "raven world-frame" in table and "Wall time" in table
+    assert "| Lift | 2 |" in table and "raven world-frame" in table and "wall time" in table
     assert (tmp_path / "results.png").stat().st_size > 0
     for data in ("Lift", "Lift-viewpoint"):
         assert len(list((tmp_path / "data" / data / "episodes").iterdir())) == 2
-    steps = set(saved["seconds"])
     experiment.main(argv)  # resumes: nothing is collected, trained or evaluated again
     again = json.loads((tmp_path / "results.json").read_text())
-    assert set(again["seconds"]) - {"total"} <= {k for k in steps if k.startswith("collect")}
+    assert set(again["seconds"]) == set(saved["seconds"])
+    for step, seconds in saved["seconds"].items():  # step times are kept; only the dataset checks add a little
+        if step.startswith(("train", "eval")):
+            assert again["seconds"][step] == seconds
     assert again["results"] == saved["results"]
