@@ -193,8 +193,9 @@ class Experiment:
         lines = [
             f"Success rate, % [95% Wilson interval], and in parentheses how often the task's object was lifted (%), over "
             f"{a.eval_episodes} seeded episodes; preset `{a.preset}`, {self.steps} training steps"
-            f"{f' at batch {a.batch_size}' if a.batch_size else ''} per policy; viewpoint-"
-            f"perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos)) or 'no'} demonstrations.", ""]
+            f"{f' at batch {a.batch_size}' if a.batch_size else ''} per policy"
+            + (f"; viewpoint-perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos))} demonstrations"
+               if "viewpoint" in a.conditions and a.viewpoint_demos else "") + ".", ""]
         header = ["task", "demos"] + [f"{p} {c}" for c in a.conditions for p in a.policies]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for task in a.tasks:
