@@ -1,4 +1,4 @@
-"""Hypothesis strategies shared by the tests of :mod:`geotok.nn` (feature types and token sets)."""
+"""Hypothesis strategies and helpers shared by the tests of :mod:`geotok.nn` (feature types, token sets, weights)."""
 
 from __future__ import annotations
 
@@ -14,6 +14,17 @@ from geotok.tokens import GeometricTokens
 
 #: Half-width of the token positions (the global g of the tests goes up to 1e3).
 TOKEN_SPREAD = 5.0
+
+
+
+def random_init(module: torch.nn.Module, dtype: torch.dtype, seed: int) -> torch.nn.Module:
+    """``module`` with seeded N(0, 0.3) weights (the learned distance scale left at its default), cast to ``dtype``,
+    in eval mode."""
+    torch.manual_seed(seed)
+    for name, p in module.named_parameters():
+        if "log_distance_scale" not in name:
+            torch.nn.init.normal_(p, std=0.3)
+    return module.to(dtype).eval()
 
 
 @st.composite

@@ -12,18 +12,10 @@ from geotok.groups import SE3
 from geotok.nn import DecoderMemoryCache, GeometricTransformerDecoder, GTAKeyCache, GTAttention
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
-from nn_strategies import feature_types, perturb_masked, token_sets
+from nn_strategies import feature_types, perturb_masked, random_init, token_sets
 
 DTYPES = st.sampled_from([torch.float64, torch.float32])
 MODES = st.sampled_from(["distance", "dot"])
-
-
-def _init(m: torch.nn.Module, dtype: torch.dtype, seed: int) -> torch.nn.Module:
-    torch.manual_seed(seed)
-    for name, p in m.named_parameters():
-        if "log_distance_scale" not in name:
-            torch.nn.init.normal_(p, std=0.3)
-    return m.to(dtype).eval()
 
 
 @settings(max_examples=30)
@@ -36,7 +28,7 @@ def test_cached_keys_give_the_same_attention_and_gradients(data, dtype, mode, ma
     queries = data.draw(token_sets(qt, batch, nq, dtype, mask=masked))
     keys = data.draw(token_sets(kt, batch, nk, dtype, mask=masked))
     causal = nq == nk and data.draw(st.booleans())
-    attn = _init(GTAttention(qt, kt, heads, point_similarity=mode), dtype, seed)
+    attn = random_init(GTAttention(qt, kt, heads, point_similarity=mode), dtype, seed)
     want = attn(queries, keys, causal=causal).features
     cache = attn.precompute_keys(keys)
     assert isinstance(cache, GTAKeyCache) and cache.num_tokens == nk
@@ -62,7 +54,7 @@ def test_decoder_prepared_memory_equals_raw_memory(data, dtype, mode, seed):
     ft, mt = data.draw(feature_types(2)), data.draw(feature_types(2))
     tokens = data.draw(token_sets(ft, (2,), 4, dtype, mask=data.draw(st.booleans())))
     memory = data.draw(token_sets(mt, (2,), 5, dtype, mask=True))
-    dec = _init(GeometricTransformerDecoder(ft, 2, mt, 2, hidden_dim=16, point_similarity=mode), dtype, seed)
+    dec = random_init(GeometricTransformerDecoder(ft, 2, mt, 2, hidden_dim=16, point_similarity=mode), dtype, seed)
     cache = dec.prepare_memory(memory)
     assert isinstance(cache, DecoderMemoryCache) and len(cache.layers) == 2
     want = dec(tokens, memory).features
@@ -109,7 +101,7 @@ def test_garbage_in_masked_queries_leaves_outputs_and_gradients_finite(data, dty
     qt, kt = data.draw(feature_types(heads)), data.draw(feature_types(heads))
     queries = data.draw(token_sets(qt, (2,), 4, dtype, mask=True))
     keys = data.draw(token_sets(kt, (2,), 3, dtype))
-    attn = _init(GTAttention(qt, kt, heads, point_similarity=mode), dtype, seed).train()
+    attn = random_init(GTAttention(qt, kt, heads, point_similarity=mode), dtype, seed).train()
     bad = perturb_masked(queries, seed, nan=True)
     feats = bad.features.clone().requires_grad_(True)
     out = attn(bad.with_features(feats), keys).features

@@ -19,18 +19,10 @@ from geotok.nn import (
 from geotok.testing import assert_equivariant
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
-from nn_strategies import feature_types, global_elements, token_sets
+from nn_strategies import feature_types, global_elements, random_init, token_sets
 
 DTYPES = st.sampled_from([torch.float64, torch.float32])
 MODES = st.sampled_from(["distance", "dot"])
-
-
-def _init(m: torch.nn.Module, dtype: torch.dtype, seed: int) -> torch.nn.Module:
-    torch.manual_seed(seed)
-    for name, p in m.named_parameters():
-        if "log_distance_scale" not in name:
-            torch.nn.init.normal_(p, std=0.3)
-    return m.to(dtype).eval()
 
 
 @settings(max_examples=20)
@@ -43,7 +35,7 @@ def test_encoder_stack_is_equivariant(data, dtype, heads, layers, n, masked, see
     batch = data.draw(gst.batch_shapes(min_dims=0, max_dims=2, max_side=2))
     tokens = data.draw(token_sets(ft, batch, n, dtype, mask=masked))
     g = data.draw(global_elements(dtype))
-    enc = _init(GeometricTransformerEncoder(ft, layers, heads, hidden_dim=16), dtype, seed)
+    enc = random_init(GeometricTransformerEncoder(ft, layers, heads, hidden_dim=16), dtype, seed)
     out = enc(tokens)
     assert out.poses is tokens.poses and out.mask is tokens.mask
     assert_equivariant(enc, (tokens,), "tokens", "tokens", g=g)
@@ -55,7 +47,7 @@ def test_encoder_then_global_pool_transforms_with_g(data, dtype, seed):
     ft = data.draw(feature_types(2))
     tokens = data.draw(token_sets(ft, (2,), 4, dtype))
     g = data.draw(global_elements(dtype))
-    enc = _init(GeometricTransformerEncoder(ft, 2, 2, hidden_dim=16), dtype, seed)
+    enc = random_init(GeometricTransformerEncoder(ft, 2, 2, hidden_dim=16), dtype, seed)
     pool = GlobalPool(ft)
     assert_equivariant(lambda t: pool(enc(t)), (tokens,), "tokens", ft, g=g)
 
@@ -75,7 +67,7 @@ def test_decoder_stack_is_equivariant(data, dtype, heads, n, m, mode, seed):
         g = data.draw(global_elements(dtype))
     else:  # the dot similarity is only rotation-equivariant
         g = data.draw(gst.se3_elements(translation_kinds=("zero",)))
-    dec = _init(GeometricTransformerDecoder(ft, 2, mt, heads, hidden_dim=16, point_similarity=mode), dtype, seed)
+    dec = random_init(GeometricTransformerDecoder(ft, 2, mt, heads, hidden_dim=16, point_similarity=mode), dtype, seed)
     assert dec.causal
     out = dec(tokens, memory)
     assert out.features.shape == tokens.features.shape and torch.isfinite(out.features).all()
@@ -89,7 +81,7 @@ def test_dropout_in_training_keeps_equivariance_for_a_fixed_seed(data, seed):
     tokens = data.draw(token_sets(ft, (2,), 5, torch.float64))
     g = data.draw(global_elements(torch.float64))
     enc = GeometricTransformerEncoder(ft, 2, 2, hidden_dim=16, dropout=0.3, attention_dropout=0.3)
-    enc = _init(enc, torch.float64, seed).train()
+    enc = random_init(enc, torch.float64, seed).train()
 
     def run(t: GeometricTokens) -> GeometricTokens:
         torch.manual_seed(1234)

@@ -143,13 +143,19 @@ def test_save_load_gives_identical_predictions(dataset, tmp_path):
             assert (a[arm][k] == b[arm][k]).all()
 
 
-def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset, tmp_path):
+def untrained_checkpoint(dataset: Path, tmp_path: Path) -> Path:
+    """A tiny untrained RAVEN model with fitted normalization, saved to ``tmp_path / "ckpt"``."""
     cfg = tiny_config(dataset, tmp_path)
     ds = SequenceDataset(dataset, crop=36, train=False)
     describe_dataset(cfg, ds)
     model = RavenModel(cfg)
     fit_normalizer(model, ds)
     save_model(tmp_path / "ckpt", model.state_dict(), cfg)
+    return tmp_path / "ckpt"
+
+
+def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset, tmp_path):
+    untrained_checkpoint(dataset, tmp_path)
     policy = load_policy(tmp_path / "ckpt")
     chunks, histories = [], []
     predict = policy._predict
@@ -179,16 +185,10 @@ def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset,
         policy.select_action({"cameras": {}, "robots": obs[0]["robots"]})
 
 
-
 def test_policy_reads_frames_only_when_a_prediction_needs_them(dataset, tmp_path):
     """needs_frames() is True exactly for the To = 2 observations before each prediction; the others may come
     without rgb and give the same actions; a prediction from a history without frames is refused by name."""
-    cfg = tiny_config(dataset, tmp_path)
-    ds = SequenceDataset(dataset, crop=36, train=False)
-    describe_dataset(cfg, ds)
-    model = RavenModel(cfg)
-    fit_normalizer(model, ds)
-    save_model(tmp_path / "ckpt", model.state_dict(), cfg)
+    untrained_checkpoint(dataset, tmp_path)
     obs, _ = make_episode(np.random.default_rng(2), size=40)
 
     def strip(o):
