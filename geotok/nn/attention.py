@@ -77,6 +77,20 @@ class GTAKeyCache:
         return f"GTAKeyCache(batch_shape={tuple(self.batch_shape)}, num_tokens={self.num_tokens}, dtype={self.dtype})"
 
 
+def _check_keys_match(queries: GeometricTokens, keys: "GeometricTokens | GTAKeyCache", what: str, causal: bool) -> None:
+    """Raise ``ValueError`` unless ``keys`` (tokens or a cache, ``what`` says which in the message)
+    have the queries' batch shape and dtype and, for ``causal``, as many tokens."""
+    if keys.batch_shape != queries.batch_shape:
+        raise ValueError(
+            f"keys: expected {what}batch shape {tuple(queries.batch_shape)} like the queries, "
+            f"got {tuple(keys.batch_shape)}"
+        )
+    if keys.dtype != queries.dtype:
+        raise ValueError(f"keys: expected dtype {queries.dtype} like the queries, got {keys.dtype}")
+    if causal and queries.num_tokens != keys.num_tokens:
+        raise ValueError(f"causal: expected as many queries as keys, got {queries.num_tokens} and {keys.num_tokens}")
+
+
 class GTAttention(nn.Module):
     r"""Multi-head Geometric Transform Attention (GTA) between geometric tokens.
 
@@ -244,16 +258,8 @@ class GTAttention(nn.Module):
             keys = queries
         else:
             check_tokens(keys, "keys", self.key_type)
-            if keys.batch_shape != queries.batch_shape:
-                raise ValueError(
-                    f"keys: expected batch shape {tuple(queries.batch_shape)} like the queries, "
-                    f"got {tuple(keys.batch_shape)}"
-                )
-            if keys.dtype != queries.dtype:
-                raise ValueError(f"keys: expected dtype {queries.dtype} like the queries, got {keys.dtype}")
-        nq, nk = queries.num_tokens, keys.num_tokens
-        if causal and nq != nk:
-            raise ValueError(f"causal: expected as many queries as keys, got {nq} and {nk}")
+        _check_keys_match(queries, keys, "", causal)
+        nq = queries.num_tokens
         lead = tuple(queries.batch_shape)
         bsz = math.prod(lead)
         self_attn = keys is queries
@@ -302,16 +308,8 @@ class GTAttention(nn.Module):
 
     def _forward_cached(self, queries: GeometricTokens, cache: GTAKeyCache, causal: bool) -> GeometricTokens:
         cache.check(self)
-        if cache.batch_shape != queries.batch_shape:
-            raise ValueError(
-                f"keys: expected a cache of batch shape {tuple(queries.batch_shape)} like the queries, "
-                f"got {tuple(cache.batch_shape)}"
-            )
-        if cache.dtype != queries.dtype:
-            raise ValueError(f"keys: expected dtype {queries.dtype} like the queries, got {cache.dtype}")
+        _check_keys_match(queries, cache, "a cache of ", causal)
         nq = queries.num_tokens
-        if causal and nq != cache.num_tokens:
-            raise ValueError(f"causal: expected as many queries as keys, got {nq} and {cache.num_tokens}")
         lead = tuple(queries.batch_shape)
         bsz = math.prod(lead)
         out = GF.gta_multi_head_attention(
