@@ -41,6 +41,7 @@ from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from ..atomic import atomic_write_text, commit_temp_file
 from .format import (
     CAMERA_MODELS,
     FORMAT_NAME,
@@ -69,7 +70,6 @@ __all__ = [
     "DatasetFormatError",
     "read_episode",
     "write_episode",
-    "atomic_write_text",
 ]
 
 META_FILE = "meta.json"
@@ -102,39 +102,9 @@ def _h5py():
 # --------------------------------------------------------------------------------------
 
 
-def _fsync_path(path: Path, directory: bool = False) -> None:
-    flags = os.O_RDONLY | (getattr(os, "O_DIRECTORY", 0) if directory else 0)
-    try:
-        fd = os.open(path, flags)
-    except OSError:  # pragma: no cover - some filesystems refuse opening directories
-        return
-    try:
-        os.fsync(fd)
-    except OSError:  # pragma: no cover
-        pass
-    finally:
-        os.close(fd)
-
-
 def _temp_name(final: Path) -> Path:
+    """A temporary name beside ``final`` that names this host and process (see ``_remove_stale_temp_files``)."""
     return final.parent / f"{_TMP_PREFIX}{socket.gethostname()}-{os.getpid()}-{uuid.uuid4().hex[:8]}-{final.name}"
-
-
-def atomic_write_text(path: str | os.PathLike, text: str) -> None:
-    """Write ``text`` to ``path`` atomically (temporary file in the same directory, fsync, ``os.replace``)."""
-    path = Path(path)
-    tmp = _temp_name(path)
-    try:
-        with open(tmp, "w", encoding="utf-8") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
-        raise
-    _fsync_path(path.parent, directory=True)
 
 
 # --------------------------------------------------------------------------------------
@@ -265,9 +235,7 @@ class _EpisodeFileWriter:
             f.attrs["metadata"] = json.dumps(meta, allow_nan=False)
             f.flush()
             f.close()
-            _fsync_path(self.tmp_path)
-            os.replace(self.tmp_path, final_path)
-            _fsync_path(final_path.parent, directory=True)
+            commit_temp_file(self.tmp_path, final_path)
         except BaseException:
             self.abort()
             raise
@@ -716,7 +684,8 @@ class DatasetWriter:
             have["gripper_dim"] = info["gripper_dim"]
 
     def _write_meta(self, current: dict[str, Any]) -> None:
-        atomic_write_text(self.root / META_FILE, json.dumps(current, indent=2, allow_nan=False) + "\n")
+        meta_path = self.root / META_FILE
+        atomic_write_text(meta_path, json.dumps(current, indent=2, allow_nan=False) + "\n", temp_path=_temp_name(meta_path))
 
     def _summary_of_pending(self, writer: _EpisodeFileWriter, metadata: Mapping[str, Any] | None) -> dict[str, Any]:
         f = writer._file
