@@ -155,11 +155,14 @@ class ResNetBackbone(nn.Module):
         x = images.to(self.conv1.weight.dtype)
         if self.normalize_input:
             x = (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
+        # channels-last activations: oneDNN / cuDNN convolutions run faster in NHWC (a 2-core CPU
+        # training step of the cpu-small backbone: 0.15 -> 0.11 s for 64 images); values are the same
+        x = x.contiguous(memory_format=torch.channels_last)
         x = self.relu(self.bn1(self.conv1(x)))
         x = self.layer1(x)
         x = self.layer2(x)
         x = self.layer3(x)
-        return self.layer4(x)
+        return self.layer4(x).contiguous()
 
 
 def resnet18_groupnorm() -> ResNetBackbone:
