@@ -8,7 +8,8 @@ For every task it collects scripted demonstrations (nominal cameras, and with th
 every reset), trains RAVEN and the baseline on the first N demonstrations with the same budget, and evaluates
 
 - ``nominal``:     nominal data, nominal evaluation;
-- ``viewpoint``:   viewpoint-perturbed data and evaluation (the paper's Table 3), at ``--viewpoint-demos``;
+- ``viewpoint``:   viewpoint-perturbed data and evaluation (the paper's Table 3), at ``--viewpoint-demos`` on
+  ``--viewpoint-tasks``;
 - ``world-frame``: the nominal policies evaluated with every observation and action expressed in a random
   world frame (an SE(3)-equivariant policy scores as in ``nominal``; a non-equivariant one need not).
 
@@ -16,7 +17,15 @@ Each step is a call of the same scripts a user runs (collect.py, train.py, eval.
 table can be reproduced one at a time; ``--jobs`` independent steps run at once (one thread each). Finished
 steps are skipped when the command is run again, so an interrupted experiment resumes.
 Outputs in ``--out``: ``results.md`` (success rates with 95% Wilson intervals, and how often the task's object
-was lifted: the first stage of every task), ``results.json`` (with each step's wall time) and ``results.png``.
+was lifted: the first stage of every task; then each training's held-out action error beside standing still),
+``results.json`` (with each step's wall time) and ``results.png``.
+
+The cpu-small default (3 tasks x 10/50 demonstrations x 2 policies, viewpoint on the first task at 50
+demonstrations: 4 collections, 14 trainings of 600 steps at batch 16, 26 evaluations of 10 episodes) ran in
+40 minutes on an idle 2-core CPU. At that budget the policies are far from trained (measured: no success, no
+lift, no policy better than standing still on held-out data); it checks the whole protocol. Closed-loop
+differences need more training: ``--tasks Stack --train-steps 4000 --batch-size 32 --eval-episodes 20``
+(26 minutes per pair of trainings on 2 cores) separated the policies (docs/raven/evaluation.rst).
 """
 
 from __future__ import annotations
@@ -50,6 +59,34 @@ class Cell:
     condition: str
 
 
+@dataclass(frozen=True)
+class Training:
+    task: str
+    demos: int
+    policy: str
+    data: str  # "nominal" or "viewpoint"
+
+
+@dataclass(frozen=True)
+class HeldOut:
+    """Final validation of a training (metres): the predicted executed steps and standing still."""
+
+    error: float
+    hold: float
+
+
+def final_validation(run_dir: Path) -> HeldOut | None:
+    """The last validation row of ``run_dir/metrics.csv`` (``None`` before the first validation)."""
+    import csv
+
+    path = run_dir / "metrics.csv"
+    if not path.exists():
+        return None
+    with open(path, newline="") as f:
+        rows = [r for r in csv.DictReader(f) if r.get("val_pos_error")]
+    return HeldOut(float(rows[-1]["val_pos_error"]), float(rows[-1]["val_pos_error_hold"])) if rows else None
+
+
 @dataclass
 class CellResult:
     success: SuccessRate
@@ -62,6 +99,7 @@ class Experiment:
     def __init__(self, args: argparse.Namespace) -> None:
         self.args = args
         self.results: dict[Cell, CellResult] = {}
+        self.heldout: dict[Training, HeldOut] = {}
         self.timings: dict[str, float] = {}  # seconds per step, kept across resumed invocations
         previous = args.out / "results.json"
         if previous.exists():
@@ -98,11 +136,20 @@ class Experiment:
         self._run(f"collect-{out.name}", cmd)
         return out
 
-    def train(self, dataset: Path, demos: int, policy: str) -> Path:
+    def train(self, dataset: Path, job: Training) -> Path:
+        demos, policy = job.demos, job.policy
         name = f"{policy}-{dataset.name}-{demos}demos"
         run_dir = self.args.out / "runs" / name
-        if (run_dir / "checkpoints" / f"step_{self.steps:08d}").is_dir():
-            return run_dir  # finished earlier
+        if not (run_dir / "checkpoints" / f"step_{self.steps:08d}").is_dir():  # else finished earlier
+            self._train(dataset, run_dir, demos, policy)
+        heldout = final_validation(run_dir)
+        if heldout is not None:
+            with self.lock:
+                self.heldout[job] = heldout
+        return run_dir
+
+    def _train(self, dataset: Path, run_dir: Path, demos: int, policy: str) -> None:
+        name = run_dir.name
         cmd = [sys.executable, str(HERE / "train.py"), "--dataset", str(dataset), "--preset", self.args.preset,
                "--policy", policy, f"data.max_episodes={demos}", f"train.run_name={name}",
                f"train.runs_dir={self.args.out / 'runs'}", f"train.steps={self.steps}", "train.progress=false",
@@ -110,7 +157,6 @@ class Experiment:
         if self.args.batch_size:
             cmd.append(f"train.batch_size={self.args.batch_size}")
         self._run(f"train-{name}", cmd)
-        return run_dir
 
     def evaluate(self, run_dir: Path, cell: Cell) -> None:
         out = run_dir / f"eval-{cell.task}-{cell.condition}"
@@ -143,33 +189,32 @@ class Experiment:
         datasets: dict[tuple[str, str], Path] = {}
         for task in a.tasks:
             datasets[task, "nominal"] = self.collect(task, viewpoint=False)
-            if "viewpoint" in a.conditions and a.viewpoint_demos:
+            if "viewpoint" in a.conditions and a.viewpoint_demos and task in a.viewpoint_tasks:
                 datasets[task, "viewpoint"] = self.collect(task, viewpoint=True)
-        trainings: list[tuple[str, int, str, str]] = []  # (task, demos, policy, data)
+        trainings: list[Training] = []
         for task in a.tasks:
             for demos in a.demos:
                 for policy in a.policies:
                     if any(c != "viewpoint" for c in a.conditions):
-                        trainings.append((task, demos, policy, "nominal"))
+                        trainings.append(Training(task, demos, policy, "nominal"))
             if (task, "viewpoint") in datasets:
                 for demos in a.viewpoint_demos:
                     for policy in a.policies:
-                        trainings.append((task, demos, policy, "viewpoint"))
+                        trainings.append(Training(task, demos, policy, "viewpoint"))
 
         with ThreadPoolExecutor(max_workers=a.jobs) as pool:
             evals: list[Future] = []
 
-            def trained(job: tuple[str, int, str, str], future: Future) -> None:
+            def trained(job: Training, future: Future) -> None:
                 if future.exception() is not None:
                     return
-                task, demos, policy, data = job
-                conditions = ["viewpoint"] if data == "viewpoint" else [c for c in a.conditions if c != "viewpoint"]
+                conditions = ["viewpoint"] if job.data == "viewpoint" else [c for c in a.conditions if c != "viewpoint"]
                 for condition in conditions:
-                    evals.append(pool.submit(self.evaluate, future.result(), Cell(task, demos, policy, condition)))
+                    evals.append(pool.submit(self.evaluate, future.result(), Cell(job.task, job.demos, job.policy, condition)))
 
             futures = []
             for job in trainings:
-                future = pool.submit(self.train, datasets[job[0], job[3]], job[1], job[2])
+                future = pool.submit(self.train, datasets[job.task, job.data], job)
                 future.add_done_callback(lambda f, job=job: trained(job, f))
                 futures.append(future)
             while True:  # stop at the first failed step (its log names the cause)
@@ -195,6 +240,7 @@ class Experiment:
             f"{a.eval_episodes} seeded episodes; preset `{a.preset}`, {self.steps} training steps"
             f"{f' at batch {a.batch_size}' if a.batch_size else ''} per policy"
             + (f"; viewpoint-perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos))} demonstrations"
+               f" of {', '.join(t for t in a.tasks if t in a.viewpoint_tasks)}"
                if "viewpoint" in a.conditions and a.viewpoint_demos else "") + ".", ""]
         header = ["task", "demos"] + [f"{p} {c}" for c in a.conditions for p in a.policies]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
@@ -208,12 +254,32 @@ class Experiment:
                                    f"{100 * r.success.rate:.0f} [{100 * r.success.low:.0f}, {100 * r.success.high:.0f}] "
                                    f"({100 * r.lifted.rate:.0f})")
                 lines.append("| " + " | ".join(row) + " |")
+        lines += self.heldout_table()
         if "total" in self.timings:
             spent = {kind: sum(v for k, v in self.timings.items() if k.startswith(kind)) for kind in ("collect", "train", "eval")}
             lines += ["", f"Step times in minutes, summed over the {a.jobs} parallel jobs: collection {spent['collect'] / 60:.0f}, "
                           f"training {spent['train'] / 60:.0f}, evaluation {spent['eval'] / 60:.0f}; this invocation "
                           f"{self.timings['total'] / 60:.0f} min of wall time on {os.cpu_count()} cores."]
         return "\n".join(lines) + "\n"
+
+    def heldout_table(self) -> list[str]:
+        """Markdown lines: each training's final held-out position error (cm) and standing still's."""
+        a = self.args
+        if not self.heldout:
+            return []
+        lines = ["", "Held-out action error at the end of training: mean distance (cm) between the predicted and the "
+                     "demonstrated end-effector positions of the executed steps, on the validation episodes "
+                     "(10% of the demonstrations, at least one); \"stand still\" predicts the current position.", "",
+                 "| task | data | demos | " + " | ".join(a.policies) + " | stand still |",
+                 "|" + "---|" * (len(a.policies) + 4)]
+        for task in a.tasks:
+            for data in ("nominal", "viewpoint"):
+                for demos in sorted({j.demos for j in self.heldout if j.task == task and j.data == data}):
+                    found = [self.heldout.get(Training(task, demos, p, data)) for p in a.policies]
+                    hold = next(h.hold for h in found if h is not None)
+                    cells = ["–" if h is None else f"{100 * h.error:.1f}" for h in found]
+                    lines.append(f"| {task} | {data} | {demos} | " + " | ".join(cells) + f" | {100 * hold:.1f} |")
+        return lines
 
     def write(self) -> None:
         """Write results.md, results.json and results.png (call with the lock held)."""
@@ -222,8 +288,10 @@ class Experiment:
         atomic_write_text(out / "results.md", self.table())
         rows = [{"task": c.task, "demos": c.demos, "policy": c.policy, "condition": c.condition,
                  **r.success.to_dict(), "lifted": r.lifted.to_dict()} for c, r in sorted(self.results.items(), key=lambda kv: str(kv[0]))]
+        heldout = [{"task": j.task, "data": j.data, "demos": j.demos, "policy": j.policy, "pos_error": h.error,
+                    "pos_error_hold": h.hold} for j, h in sorted(self.heldout.items(), key=lambda kv: str(kv[0]))]
         atomic_write_text(out / "results.json", json.dumps({"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(self.args).items()},
-                                                            "results": rows, "seconds": self.timings}, indent=2))
+                                                            "results": rows, "heldout": heldout, "seconds": self.timings}, indent=2))
         plot(self.results, self.args, out / "results.png")
 
 
@@ -268,9 +336,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--demos", nargs="+", type=int, default=[10, 50])
     p.add_argument("--viewpoint-demos", nargs="*", type=int, default=None,
                    help="demonstration counts of the viewpoint condition (default: the largest of --demos)")
+    p.add_argument("--viewpoint-tasks", nargs="*", default=None,
+                   help="tasks of the viewpoint condition (default: the first of --tasks for cpu-small, else all)")
     p.add_argument("--policies", nargs="+", default=["raven", "diffpo"], choices=["raven", "diffpo"])
     p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
-    p.add_argument("--train-steps", type=int, default=None, help="training steps per run (default: 1000 for cpu-small, else the preset's)")
+    p.add_argument("--train-steps", type=int, default=None, help="training steps per run (default: 600 for cpu-small, else the preset's)")
     p.add_argument("--batch-size", type=int, default=None, help="training batch size (default: 16 for cpu-small, else the preset's)")
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--eval-seed", type=int, default=100_000, help="first evaluation seed (unseen by the demonstrations)")
@@ -283,8 +353,13 @@ def main(argv: list[str] | None = None) -> None:
     args = p.parse_args(argv)
     if args.viewpoint_demos is None:
         args.viewpoint_demos = [max(args.demos)]
-    if args.preset == "cpu-small":  # the grid's budget on a 2-core CPU: 18 trainings in about half an hour
-        args.train_steps = args.train_steps or 1000
+    if args.viewpoint_tasks is None:
+        args.viewpoint_tasks = args.tasks[:1] if args.preset == "cpu-small" else list(args.tasks)
+    unknown = sorted(set(args.viewpoint_tasks) - set(args.tasks))
+    if unknown:
+        p.error(f"--viewpoint-tasks: {unknown} are not in --tasks {args.tasks}")
+    if args.preset == "cpu-small":  # the default grid's budget on a 2-core CPU: about 40 minutes in all
+        args.train_steps = args.train_steps or 600
         args.batch_size = args.batch_size or 16
     if args.jobs < 1 or args.workers < 1:
         p.error("--jobs and --workers must be at least 1")

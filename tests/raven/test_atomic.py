@@ -43,3 +43,12 @@ def test_commit_refuses_a_temporary_file_in_another_directory(tmp_path):
     with pytest.raises(ValueError, match="temp_path: expected a file in"):
         commit_temp_file(tmp, tmp_path / "x")
     assert tmp.exists() and not (tmp_path / "x").exists()
+
+
+def test_files_get_the_usual_permissions(tmp_path):
+    umask = os.umask(0o022)
+    try:
+        atomic_write_text(tmp_path / "x.md", "table")
+    finally:
+        os.umask(umask)
+    assert (tmp_path / "x.md").stat().st_mode & 0o777 == 0o644  # readable by others, like open(..., "w")

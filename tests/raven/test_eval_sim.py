@@ -145,6 +145,12 @@ def test_experiment_runs_every_step_and_resumes(tmp_path):
     assert all(r["trials"] == 2 and r["successes"] == 0 for r in saved["results"])  # 2 training steps lift nothing
     table = (tmp_path / "results.md").read_text()
     assert "| Lift | 2 |" in table and "raven world-frame" in table and "wall time" in table
+    # every training's last validation, beside standing still (the same validation samples for both policies)
+    heldout = {(h["policy"], h["data"]): h for h in saved["heldout"]}
+    assert set(heldout) == {(p, d) for p in ("raven", "diffpo") for d in ("nominal", "viewpoint")}
+    for data in ("nominal", "viewpoint"):
+        assert heldout["raven", data]["pos_error_hold"] == heldout["diffpo", data]["pos_error_hold"] > 0
+    assert "| Lift | nominal | 2 |" in table and "| Lift | viewpoint | 2 |" in table and "stand still" in table
     assert (tmp_path / "results.png").stat().st_size > 0
     for data in ("Lift", "Lift-viewpoint"):
         assert len(list((tmp_path / "data" / data / "episodes").iterdir())) == 2
@@ -155,3 +161,13 @@ def test_experiment_runs_every_step_and_resumes(tmp_path):
         if step.startswith(("train", "eval")):
             assert again["seconds"][step] == seconds
     assert again["results"] == saved["results"]
+
+
+def test_experiment_refuses_viewpoint_tasks_outside_the_grid(tmp_path, capsys):
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    with pytest.raises(SystemExit):
+        experiment.main(["--tasks", "Lift", "--viewpoint-tasks", "Stack", "--out", str(tmp_path)])
+    assert "--viewpoint-tasks: ['Stack'] are not in --tasks ['Lift']" in capsys.readouterr().err
+    assert not (tmp_path / "data").exists()

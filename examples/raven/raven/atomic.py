@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import contextlib
 import os
-import tempfile
+import uuid
 from pathlib import Path
 
 __all__ = ["atomic_write_bytes", "atomic_write_text", "commit_temp_file", "fsync_dir", "fsync_file"]
@@ -63,11 +63,9 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, temp_path: str |
     """
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    if temp_path is None:
-        fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
-    else:
-        tmp = os.fspath(temp_path)
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o644)
+    tmp = os.fspath(temp_path) if temp_path is not None else str(path.parent / f".{path.name}.{uuid.uuid4().hex[:12]}.tmp")
+    # a new file with the usual permissions (0o666 less the umask; tempfile.mkstemp would make it 0o600)
+    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o666)
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
