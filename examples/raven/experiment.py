@@ -31,6 +31,7 @@ differences need more training: ``--tasks Stack --train-steps 4000 --batch-size 
 from __future__ import annotations
 
 import argparse
+import csv
 import json
 import os
 import subprocess
@@ -77,8 +78,6 @@ class HeldOut:
 
 def final_validation(run_dir: Path) -> HeldOut | None:
     """The last validation row of ``run_dir/metrics.csv`` (``None`` before the first validation)."""
-    import csv
-
     path = run_dir / "metrics.csv"
     if not path.exists():
         return None
