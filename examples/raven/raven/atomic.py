@@ -2,8 +2,7 @@
 
 The data goes to a temporary file in the same directory, is flushed and fsynced, then renamed over the
 target with :func:`os.replace` (atomic on POSIX), and the directory entry is fsynced too. Writers that
-produce the temporary file themselves (an HDF5 episode, a checkpoint directory's files) finish with
-:func:`commit_temp_file`.
+produce the temporary file themselves (an HDF5 episode file) finish with :func:`commit_temp_file`.
 """
 
 from __future__ import annotations
@@ -69,9 +68,7 @@ def atomic_write_bytes(path: str | os.PathLike, data: bytes, *, temp_path: str |
     try:
         with os.fdopen(fd, "wb") as f:
             f.write(data)
-            f.flush()
-            os.fsync(f.fileno())
-        return commit_temp_file(tmp, path)
+        return commit_temp_file(tmp, path)  # fsyncs the data before the rename
     except BaseException:
         with contextlib.suppress(OSError):
             os.unlink(tmp)
