@@ -109,6 +109,13 @@ class Experiment:
         self.threads = 1 if args.jobs > 1 else 0
         self.eval_workers = max(1, args.workers // args.jobs)
 
+    def viewpoint_tasks(self) -> list[str]:
+        """The tasks that get viewpoint-perturbed data, trainings and evaluations (in ``--tasks`` order)."""
+        a = self.args
+        if "viewpoint" not in a.conditions or not a.viewpoint_demos:
+            return []
+        return [t for t in a.tasks if t in a.viewpoint_tasks]
+
     # -- steps ---------------------------------------------------------------------------------------
     def _run(self, name: str, cmd: list[str]) -> None:
         """Run one step, its output into ``logs/<name>.log``; a failure stops the experiment."""
@@ -188,7 +195,7 @@ class Experiment:
         datasets: dict[tuple[str, str], Path] = {}
         for task in a.tasks:
             datasets[task, "nominal"] = self.collect(task, viewpoint=False)
-            if "viewpoint" in a.conditions and a.viewpoint_demos and task in a.viewpoint_tasks:
+            if task in self.viewpoint_tasks():
                 datasets[task, "viewpoint"] = self.collect(task, viewpoint=True)
         trainings: list[Training] = []
         for task in a.tasks:
@@ -239,8 +246,7 @@ class Experiment:
             f"{a.eval_episodes} seeded episodes; preset `{a.preset}`, {self.steps} training steps"
             f"{f' at batch {a.batch_size}' if a.batch_size else ''} per policy"
             + (f"; viewpoint-perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos))} demonstrations"
-               f" of {', '.join(t for t in a.tasks if t in a.viewpoint_tasks)}"
-               if "viewpoint" in a.conditions and a.viewpoint_demos else "") + ".", ""]
+               f" of {', '.join(self.viewpoint_tasks())}" if self.viewpoint_tasks() else "") + ".", ""]
         header = ["task", "demos"] + [f"{p} {c}" for c in a.conditions for p in a.policies]
         lines += ["| " + " | ".join(header) + " |", "|" + "---|" * len(header)]
         for task in a.tasks:
