@@ -16,7 +16,6 @@ from geotok.tokens import GeometricTokens
 TOKEN_SPREAD = 5.0
 
 
-
 def random_init(module: torch.nn.Module, dtype: torch.dtype, seed: int) -> torch.nn.Module:
     """``module`` with seeded N(0, 0.3) weights (the learned distance scale left at its default), cast to ``dtype``,
     in eval mode."""

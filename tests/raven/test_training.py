@@ -155,8 +155,7 @@ def untrained_checkpoint(dataset: Path, tmp_path: Path) -> Path:
 
 
 def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset, tmp_path):
-    untrained_checkpoint(dataset, tmp_path)
-    policy = load_policy(tmp_path / "ckpt")
+    policy = load_policy(untrained_checkpoint(dataset, tmp_path))
     chunks, histories = [], []
     predict = policy._predict
 
@@ -188,7 +187,7 @@ def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset,
 def test_policy_reads_frames_only_when_a_prediction_needs_them(dataset, tmp_path):
     """needs_frames() is True exactly for the To = 2 observations before each prediction; the others may come
     without rgb and give the same actions; a prediction from a history without frames is refused by name."""
-    untrained_checkpoint(dataset, tmp_path)
+    ckpt = untrained_checkpoint(dataset, tmp_path)
     obs, _ = make_episode(np.random.default_rng(2), size=40)
 
     def strip(o):
@@ -196,7 +195,7 @@ def test_policy_reads_frames_only_when_a_prediction_needs_them(dataset, tmp_path
                 "robots": o["robots"]}
 
     def rollout(lazy):
-        policy = load_policy(tmp_path / "ckpt")
+        policy = load_policy(ckpt)
         policy.reset()
         policy.generator = torch.Generator().manual_seed(0)
         needed, actions = [], []
@@ -211,7 +210,7 @@ def test_policy_reads_frames_only_when_a_prediction_needs_them(dataset, tmp_path
     for a, b in zip(full, lazy):
         np.testing.assert_array_equal(a["robot0"]["target_pos"], b["robot0"]["target_pos"])
 
-    policy = load_policy(tmp_path / "ckpt")
+    policy = load_policy(ckpt)
     policy.reset()
     policy.select_action(obs[0])
     policy.select_action(strip(obs[1]))  # not needed: a placeholder
