@@ -288,6 +288,8 @@ def masked_mean_translation(translation: Tensor, mask: Tensor | None) -> Tensor:
     Masked entries never enter the arithmetic (``torch.where``), so they may hold anything.
     """
     if mask is None:
+        if translation.shape[-2] == 0:  # no token: the mean of nothing is zero, not NaN
+            return translation.new_zeros(translation.shape[:-2] + (3,))
         return translation.mean(dim=-2)
     m = mask[..., None]
     total = torch.where(m, translation, torch.zeros((), dtype=translation.dtype, device=translation.device)).sum(-2)
@@ -415,6 +417,8 @@ def gta_attention(
     rq, tq = query_rotation.reshape(b, nq, 3, 3), query_translation.reshape(b, nq, 3)
     rk, tk = key_rotation.reshape(b, nk, 3, 3), key_translation.reshape(b, nk, 3)
     km = None if key_mask is None else key_mask.reshape(b, nk)
+    if km is None and nk == 0:  # an empty key set: every row sees no key (zeros, see visible_rows)
+        km = torch.zeros(b, 0, dtype=torch.bool, device=k.device)
     same = query_rotation is key_rotation and query_translation is key_translation and km is None
     if km is not None:  # masked keys may hold anything: identity poses before any arithmetic
         eye = torch.eye(3, dtype=rk.dtype, device=rk.device)
@@ -709,6 +713,8 @@ def gta_fold_keys(
         )
     if key_mask is not None and (key_mask.dtype != torch.bool or key_mask.shape != (b, nk)):
         raise ValueError(f"key_mask: expected a bool tensor of shape {(b, nk)}, got {key_mask.dtype} {tuple(key_mask.shape)}")
+    if key_mask is None and nk == 0:  # an empty key set: every row sees no key (zeros, see visible_rows)
+        key_mask = torch.zeros(b, 0, dtype=torch.bool, device=key_features.device)
     heads = num_heads
     kinds, sizes = _sizes(head_type)
     distance = point_similarity == "distance" and head_type.points > 0
