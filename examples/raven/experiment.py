@@ -372,4 +372,6 @@ def main(argv: list[str] | None = None) -> None:
 
 
 if __name__ == "__main__":
-    main()
+    from raven.cli import run_main
+
+    run_main(main)

@@ -93,4 +93,6 @@ def main(argv: Sequence[str] | None = None) -> int:
 
 
 if __name__ == "__main__":
-    sys.exit(main())
+    from raven.cli import run_main
+
+    sys.exit(run_main(main))

@@ -58,4 +58,6 @@ def main(argv: list[str] | None = None) -> Path:
 
 
 if __name__ == "__main__":
-    main()
+    from raven.cli import run_main
+
+    run_main(main)

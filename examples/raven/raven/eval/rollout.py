@@ -15,11 +15,14 @@ import multiprocessing as mp
 import os
 import queue as queue_lib
 import time
+import traceback
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
+
+from raven.errors import UserError, WorkerError, WorkerUserError
 
 __all__ = ["EvalSettings", "EpisodeResult", "run_episode", "evaluate", "load_policy_from_checkpoint"]
 
@@ -94,7 +97,7 @@ def _make_env(settings: EvalSettings, cameras: list[str] | None) -> Any:
 
 def _policy_cameras(policy: Any) -> list[str] | None:
     config = getattr(policy, "config", None)
-    names = getattr(getattr(config, "model", None), "camera_names", None) or getattr(getattr(config, "data", None), "cameras", None)
+    names = getattr(getattr(config, "model", None), "cameras", None)
     return list(names) if names else None
 
 
@@ -168,19 +171,20 @@ def _viewpoint_perturber() -> Callable[[Any, np.random.Generator], None]:
 
 def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
     os.environ.setdefault("MUJOCO_GL", "egl")
-    import torch
+    env = None
+    try:  # any error, while starting too, goes to the parent with its message and traceback
+        import torch
 
-    torch.set_num_threads(1)
-    policy = _resolve(settings.policy_loader)(settings.checkpoint, device=settings.device)
-    cameras = settings.cameras or _policy_cameras(policy)
-    env = _make_env(settings, cameras)
-    if settings.world_frame:
-        from raven.sim.world_frame import WorldFrameWrapper
+        torch.set_num_threads(1)
+        policy = _resolve(settings.policy_loader)(settings.checkpoint, device=settings.device)
+        cameras = settings.cameras or _policy_cameras(policy)
+        env = _make_env(settings, cameras)
+        if settings.world_frame:
+            from raven.sim.world_frame import WorldFrameWrapper
 
-        env = WorldFrameWrapper(env, rng=np.random.default_rng(settings.base_seed + indices[0] if indices else 0))
-    perturber = _viewpoint_perturber() if settings.viewpoint else None
-    max_steps = settings.max_steps or env.horizon
-    try:
+            env = WorldFrameWrapper(env, rng=np.random.default_rng(settings.base_seed + indices[0] if indices else 0))
+        perturber = _viewpoint_perturber() if settings.viewpoint else None
+        max_steps = settings.max_steps or env.horizon
         for i in indices:
             video_path = None
             if i < settings.videos and settings.video_dir:
@@ -188,10 +192,20 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
             result = run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path, perturber=perturber)
             results.put(("ok", i, asdict(result)))
     except BaseException as exc:  # report, then let the parent fail loudly
-        results.put(("error", -1, f"{type(exc).__name__}: {exc}"))
-        raise
+        from raven.cli import EXPECTED_ERRORS
+
+        results.put(("error", -1, {"type": type(exc).__name__, "message": str(exc), "traceback": traceback.format_exc(),
+                                   "user_error": isinstance(exc, EXPECTED_ERRORS)}))
+        raise SystemExit(1) from None  # the parent raises it (no second traceback from the child)
     finally:
-        env.close()
+        if env is not None:
+            env.close()
+
+
+def _worker_error(payload: dict[str, Any]) -> WorkerError:
+    message = f"evaluation worker failed: {payload['type']}: {payload['message']}"
+    cls = WorkerUserError if payload.get("user_error") else WorkerError
+    return cls(message, payload.get("traceback", ""))
 
 
 def evaluate(settings: EvalSettings, progress: bool = True) -> list[EpisodeResult]:
@@ -200,6 +214,11 @@ def evaluate(settings: EvalSettings, progress: bool = True) -> list[EpisodeResul
 
     if settings.episodes <= 0:
         raise ValueError(f"episodes must be positive, got {settings.episodes}")
+    if settings.policy_loader == EvalSettings.policy_loader:  # a missing checkpoint is named here, not in a worker
+        from raven.checkpoint import latest_checkpoint
+
+        if latest_checkpoint(settings.checkpoint) is None:
+            raise UserError(f"checkpoint: no checkpoint (model.safetensors + config.json) under {settings.checkpoint!r}")
     workers = max(1, min(settings.workers, settings.episodes))
     shards = [list(range(w, settings.episodes, workers)) for w in range(workers)]
     ctx = mp.get_context("spawn")
@@ -216,10 +235,17 @@ def evaluate(settings: EvalSettings, progress: bool = True) -> list[EpisodeResul
             except queue_lib.Empty:
                 dead = [p for p in procs if not p.is_alive() and p.exitcode not in (0, None)]
                 if dead:
-                    raise RuntimeError(f"evaluation worker exited with code {dead[0].exitcode}")
+                    try:  # the worker's own report may have arrived just before it died
+                        kind, index, payload = results.get(timeout=1.0)
+                    except queue_lib.Empty:
+                        raise WorkerError(f"evaluation worker exited with code {dead[0].exitcode} without a report") from None
+                    if kind == "error":
+                        raise _worker_error(payload)
+                    collected[index] = EpisodeResult(**payload)
+                    bar.update(1)
                 continue
             if kind == "error":
-                raise RuntimeError(f"evaluation worker failed: {payload}")
+                raise _worker_error(payload)
             collected[index] = EpisodeResult(**payload)
             bar.update(1)
             bar.set_postfix(success=f"{sum(r.success for r in collected.values())}/{len(collected)}")
