@@ -46,7 +46,7 @@ class DiffusionPolicyModel(nn.Module):
 
     Args:
         config: a :class:`raven.config.Config` (its ``model`` section gives cameras, robots, backbone, horizon).
-        diffpo: the baseline's own settings.
+        diffpo: the baseline's own settings (default: ``config.diffpo``).
     """
 
     def __init__(self, config: Any, diffpo: DiffPoConfig | None = None) -> None:
@@ -55,7 +55,7 @@ class DiffusionPolicyModel(nn.Module):
         if not mc.cameras or not mc.robots:
             raise ValueError("config: model.cameras and model.robots must be set (train.py fills them from the dataset)")
         self.config = config
-        self.diffpo = dc = diffpo or DiffPoConfig()
+        self.diffpo = dc = diffpo or getattr(config, "diffpo", None) or DiffPoConfig()
         self.cameras, self.robots = list(mc.cameras), list(mc.robots)
         self.horizon, self.n_obs_steps = mc.horizon, mc.n_obs_steps
         n_backbones = 1 if dc.share_backbone else len(self.cameras)

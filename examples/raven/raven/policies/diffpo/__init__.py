@@ -1,0 +1,19 @@
+"""Diffusion Policy (``--policy diffpo``, Chi et al. 2023): per-camera ResNet features and world-frame
+proprioception condition a 1D temporal U-Net that denoises absolute actions (DDPM). The network lives in
+:mod:`raven.baseline.diffpo`; its own section is ``diffpo`` (:class:`raven.config.DiffPoConfig`), its backbone
+sizes are the shared ``model`` section's. With ``model.pretrained_backbone`` set to a torchvision-format
+ResNet-18 state dict it is the paper's DiffPo (Pre)."""
+
+from raven.baseline.diffpo import DiffusionPolicyModel, fit_diffpo_normalizer
+from raven.config import DiffPoConfig
+from raven.policies.registry import register_policy
+
+
+SPEC = register_policy(
+    "diffpo",
+    DiffPoConfig,
+    DiffusionPolicyModel,
+    section="diffpo",
+    fit_statistics=lambda model, dataset, **kw: fit_diffpo_normalizer(model, dataset),
+    summary="Diffusion Policy: ResNet features, 1D U-Net denoising absolute actions (DDPM)",
+)
