@@ -58,6 +58,23 @@ class GeometricLayerNorm(nn.Module):
             groups.append((off, m, 2 * l + 1))
             off += m * (2 * l + 1)
         self._groups = tuple(groups)
+        # The fused path (one reduction and one expansion for all groups together) works on the geometric part
+        # x[..., scalars:] of width D: `_mean_matrix (D, G)` averages the squared components of group g's channels
+        # (1/m on its components), `_component_group (D,)` and `_component_channel (D,)` name the group and the
+        # channel (over all groups) of every component.
+        width = ft.dim - ft.scalars
+        mean_matrix = torch.zeros(width, len(groups))
+        component_group, component_channel = [], []
+        channel = 0
+        for g, (start, m, w) in enumerate(groups):
+            lo = start - ft.scalars
+            mean_matrix[lo : lo + m * w, g] = 1.0 / m
+            component_group += [g] * (m * w)
+            component_channel += [channel + c for c in range(m) for _ in range(w)]
+            channel += m
+        self.register_buffer("_mean_matrix", mean_matrix, persistent=False)
+        self.register_buffer("_component_group", torch.tensor(component_group, dtype=torch.long), persistent=False)
+        self.register_buffer("_component_channel", torch.tensor(component_channel, dtype=torch.long), persistent=False)
         if elementwise_affine:
             self.scalar_weight = nn.Parameter(torch.ones(ft.scalars))
             self.scalar_bias = nn.Parameter(torch.zeros(ft.scalars))
@@ -71,21 +88,23 @@ class GeometricLayerNorm(nn.Module):
         return f"{str(self.feature_type)!r}, eps={self.eps}, elementwise_affine={self.elementwise_affine}"
 
     def _normalize(self, x: Tensor) -> Tensor:
+        # About ten tensor operations whatever the number of groups (the per-group loop took ~13 per group): on a
+        # CPU these small layers cost their operator overhead more than their arithmetic.
         ft = self.feature_type
-        parts: list[Tensor] = []
-        if ft.scalars:
-            scalars = x[..., : ft.scalars]
-            parts.append(F.layer_norm(scalars, (ft.scalars,), self.scalar_weight, self.scalar_bias, self.eps))
-        for idx, (start, m, w) in enumerate(self._groups):
-            block = x[..., start : start + m * w].unflatten(-1, (m, w))
-            rms = (block.square().sum(dim=-1).mean(dim=-1, keepdim=True) + self.eps).rsqrt()  # (..., 1)
-            y = block * rms[..., None]
-            if self.elementwise_affine:
-                y = y * self.gains[idx].to(y.dtype)[:, None]
-            parts.append(y.flatten(-2))
-        if not parts:
-            return x
-        return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+        s = ft.scalars
+        scalars = None
+        if s:
+            scalars = F.layer_norm(x[..., :s], (s,), self.scalar_weight, self.scalar_bias, self.eps)
+        if not self._groups:
+            return x if scalars is None else scalars
+        geo = x[..., s:]  # (..., D)
+        mean_sq = torch.matmul(geo * geo, self._mean_matrix.to(geo.dtype))  # (..., G): mean squared channel norm
+        scale = torch.rsqrt(mean_sq + self.eps).index_select(-1, self._component_group)  # (..., D)
+        if self.elementwise_affine:
+            gains = torch.cat(tuple(self.gains)) if len(self.gains) > 1 else self.gains[0]
+            scale = scale * gains.to(geo.dtype).index_select(0, self._component_channel)
+        y = geo * scale
+        return y if scalars is None else torch.cat((scalars, y), dim=-1)
 
     def forward(self, x: GeometricTokens | Tensor) -> GeometricTokens | Tensor:
         """Normalize the canonical features (tokens in, tokens out; tensor in, tensor out)."""

@@ -95,6 +95,32 @@ def test_layer_norm_normalizes_each_kind(x):
     assert torch.allclose(cos, torch.ones_like(cos), atol=1e-9)
 
 
+def _layer_norm_oracle(norm: GeometricLayerNorm, x: torch.Tensor) -> torch.Tensor:
+    """The definition, channel group by channel group (the layer computes all groups in one pass)."""
+    ft = norm.feature_type
+    parts = ft.split(x)
+    out = []
+    if ft.scalars:
+        out.append(torch.nn.functional.layer_norm(parts.scalars, (ft.scalars,), norm.scalar_weight, norm.scalar_bias,
+                                                  norm.eps))
+    blocks = [b for b in (parts.vectors, parts.points) if b.shape[-2]] + [parts.irreps[l] for l, _ in ft.irreps]
+    for gain, block in zip(norm.gains, blocks):  # (..., m, 2l+1)
+        rms = torch.sqrt(block.square().sum(-1).mean(-1) + norm.eps)[..., None, None]
+        out.append((block / rms * gain[:, None]).flatten(-2))
+    return torch.cat(out, -1)
+
+
+@settings(max_examples=30)
+@given(data=st.data(), seed=gst.seeds())
+def test_layer_norm_matches_the_per_group_definition(data, seed):
+    ft = data.draw(feature_types(1))
+    x = data.draw(gst.tensors((2, 3, ft.dim), scale=10.0))
+    norm = _init(GeometricLayerNorm(ft), torch.float64, seed)
+    torch.testing.assert_close(norm(x), _layer_norm_oracle(norm, x), atol=1e-12, rtol=1e-12)
+    norm32 = _init(GeometricLayerNorm(ft), torch.float32, seed)
+    torch.testing.assert_close(norm32(x.float()), _layer_norm_oracle(norm32, x.float()), atol=1e-5, rtol=1e-5)
+
+
 def test_layer_norm_of_zeros_has_finite_gradients():
     ft = FeatureType(2, 2, 2)
     x = torch.zeros(4, ft.dim, requires_grad=True)
