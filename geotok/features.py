@@ -34,7 +34,7 @@ from typing import Any, Mapping
 import torch
 from torch import Tensor
 
-from geotok.groups.reps import DirectSumRep, PointRep, Representation, ScalarRep, VectorRep, WignerDRep
+from geotok.groups.reps import DirectSumRep, PointRep, Representation, ScalarRep, VectorRep, WignerDRep, prepare_wigner
 
 __all__ = ["FeatureType", "FeatureParts"]
 
@@ -110,6 +110,8 @@ class FeatureType:
         object.__setattr__(self, "vectors", _check_count(self.vectors, "vectors"))
         object.__setattr__(self, "points", _check_count(self.points, "points"))
         object.__setattr__(self, "irreps", _normalize_irreps(self.irreps))
+        if self.irreps:  # the Wigner-D constants, so that layers of this type compile without graph breaks
+            prepare_wigner(max(l for l, _ in self.irreps))
 
     # -- string form ---------------------------------------------------------------------------
 

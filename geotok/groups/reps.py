@@ -65,6 +65,7 @@ if TYPE_CHECKING:  # pragma: no cover
     from geotok.groups.se3 import SE3
 
 __all__ = [
+    "prepare_wigner",
     "Representation",
     "ScalarRep",
     "VectorRep",
@@ -186,26 +187,59 @@ def _expand_to(x: Tensor, batch: tuple[int, ...]) -> Tensor:
 # ----------------------------------------------------------------------------------------------
 
 
-@functools.lru_cache(maxsize=None)
+#: ``{l: (B, B_rbd)}`` in float64, filled by :func:`prepare_wigner` (a plain dict, not an lru_cache, so
+#: that code compiled with :func:`torch.compile` reads the entries as constants instead of tracing e3nn)
+_CG_F64: dict[int, tuple[Tensor, Tensor]] = {}
+
+
+def prepare_wigner(max_l: int) -> None:
+    """Compute the constants of :func:`wigner_d` up to degree ``max_l`` once per process.
+
+    :class:`~geotok.features.FeatureType` calls it for its irreps, so layers built from feature
+    types compile with :func:`torch.compile` without graph breaks (the constants come from e3nn's
+    Clebsch-Gordan coefficients, which dynamo cannot trace). Calling it again is free.
+    """
+    if isinstance(max_l, bool) or not isinstance(max_l, int) or max_l < 0:
+        raise ValueError(f"max_l: expected a non-negative int, got {max_l!r}")
+    for l in range(2, max_l + 1):
+        if l not in _CG_F64:
+            from e3nn import o3  # imported lazily: e3nn is slow to import
+
+            C = o3.wigner_3j(l - 1, 1, l, dtype=torch.float64)
+            a, n = 2 * l - 1, 2 * l + 1
+            B = (math.sqrt(2 * l + 1) * C).reshape(3 * a, n).contiguous()
+            _CG_F64[l] = (B, B.reshape(a, 3, n).permute(1, 0, 2).reshape(3, a * n).contiguous())
+
+
 def _cg_isometry_f64(l: int) -> Tensor:
     """``sqrt(2l+1) * wigner_3j(l-1, 1, l)`` in float64, reshaped to ``(3 (2l-1), 2l+1)``: an isometry."""
-    from e3nn import o3  # imported lazily: e3nn is slow to import
-
-    C = o3.wigner_3j(l - 1, 1, l, dtype=torch.float64)
-    return (math.sqrt(2 * l + 1) * C).reshape(3 * (2 * l - 1), 2 * l + 1).contiguous()
+    prepare_wigner(l)
+    return _CG_F64[l][0]
 
 
 @functools.lru_cache(maxsize=64)
-def _cg_isometry(l: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+def _cg_isometry_eager(l: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     return _cg_isometry_f64(l).to(dtype=dtype, device=device)
 
 
 @functools.lru_cache(maxsize=64)
+def _cg_isometry_rbd_eager(l: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    prepare_wigner(l)
+    return _CG_F64[l][1].to(dtype=dtype, device=device)
+
+
+def _cg_isometry(l: int, dtype: torch.dtype, device: torch.device) -> Tensor:
+    """:func:`_cg_isometry_f64` in ``dtype`` on ``device`` (cached; read from :data:`_CG_F64` when compiling)."""
+    if torch.compiler.is_compiling() and l in _CG_F64:
+        return _CG_F64[l][0].to(dtype=dtype, device=device)
+    return _cg_isometry_eager(l, dtype, device)
+
+
 def _cg_isometry_rbd(l: int, dtype: torch.dtype, device: torch.device) -> Tensor:
     """:func:`_cg_isometry` rearranged from ``[(c, d), j]`` to ``[d, (c, j)]``, shape ``(3, (2l-1)(2l+1))``."""
-    a, n = 2 * l - 1, 2 * l + 1
-    B = _cg_isometry_f64(l).reshape(a, 3, n).permute(1, 0, 2).reshape(3, a * n)
-    return B.to(dtype=dtype, device=device).contiguous()
+    if torch.compiler.is_compiling() and l in _CG_F64:
+        return _CG_F64[l][1].to(dtype=dtype, device=device)
+    return _cg_isometry_rbd_eager(l, dtype, device)
 
 
 #: below this many multiply-adds the batched (a x a) product of :func:`wigner_d` is done by broadcasting
