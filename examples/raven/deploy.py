@@ -22,6 +22,8 @@ import sys
 from pathlib import Path
 from typing import Any, Sequence
 
+import numpy as np
+
 sys.path.insert(0, str(Path(__file__).resolve().parent))  # the `raven` package next to this script
 
 from raven.real.config import load_config  # noqa: E402
@@ -50,6 +52,14 @@ def check_policy_matches(policy: Any, hardware: Any) -> None:
         )
     if list(mc.robots) != [hardware.arm.name]:
         raise SystemExit(f"the policy drives robots {list(mc.robots)} but the config's arm is {hardware.arm.name!r}")
+    dims = tuple(getattr(mc, "gripper_dims", ()) or ())
+    if dims:
+        have = int(np.asarray(hardware.arm.read_state().gripper).reshape(-1).shape[0])
+        if dims[0] != have:
+            raise SystemExit(
+                f"the policy was trained with a {dims[0]}-number gripper state (model.gripper_dims = {list(dims)}) but "
+                f"arm {hardware.arm.name!r} reports {have}: train on data recorded with this gripper backend"
+            )
     models = dict(zip(mc.cameras, mc.camera_models))
     for name in mc.cameras:
         frame = hardware.cameras[name].grab()
@@ -63,7 +73,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from raven.checkpoint import load_policy
     from raven.real.control_loop import ControlLoop
-    from raven.real.factory import build_hardware, build_safety, home_pose
+    from raven.real.factory import build_hardware, build_safety, move_home
 
     config = load_config(args.config)
     policy = load_policy(args.checkpoint, device=args.device or config.device, n_action_steps=config.n_action_steps)
@@ -85,9 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     try:
         with build_hardware(config) as hw:
             check_policy_matches(policy, hw)
-            home = home_pose(config)
-            if home is not None and not args.no_home and not args.dry_run and hasattr(hw.arm, "move_to"):
-                hw.arm.move_to(home)
+            if not args.no_home and not args.dry_run:
+                move_home(hw.arm, config, build_safety(config))  # checked against the workspace box first
             loop = ControlLoop(hw.arm, hw.cameras, policy, build_safety(config), rate_hz=config.rate_hz,
                                n_action_steps=config.n_action_steps, max_steps=args.max_steps, dry_run=args.dry_run,
                                on_step=on_step)

@@ -47,7 +47,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from raven.data import DatasetMeta, DatasetWriter
-    from raven.real.factory import build_hardware, build_safety, build_teleop, home_pose
+    from raven.real.factory import build_hardware, build_safety, build_teleop, move_home
     from raven.real.recorder import DemoRecorder
 
     config = load_config(args.config)
@@ -74,9 +74,7 @@ def main(argv: Sequence[str] | None = None) -> int:
                 },
             )
             writer = DatasetWriter(dataset, meta, compression=rec_cfg.compression)
-            home = home_pose(config)
-            if home is not None and hasattr(hw.arm, "move_to"):
-                hw.arm.move_to(home)
+            move_home(hw.arm, config, build_safety(config))  # checked against the workspace box first
             teleop = build_teleop(config, episodes=args.episodes or 1)
             with teleop:
                 recorder = DemoRecorder(

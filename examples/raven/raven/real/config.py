@@ -293,12 +293,28 @@ class RobotConfig:
             if not cfg.cameras:
                 raise ConfigError(f"{where}: cameras: the real backend needs at least one camera")
         safe = cfg.safety
+        if cfg.robot.home is not None:
+            _check_home(cfg.robot.home, safe, f"{where}: robot.home")
         if safe.stale_frame_timeout_s < 1.0 / cfg.rate_hz:
             raise ConfigError(
                 f"{where}: safety.stale_frame_timeout_s ({safe.stale_frame_timeout_s}) must be at least one control "
                 f"period (1 / rate_hz = {1.0 / cfg.rate_hz:.3f} s)"
             )
         return cfg
+
+
+def _check_home(home: list[float], safety: SafetyLimits, where: str) -> None:
+    """``robot.home``: finite, a non-zero quaternion, the position inside the safety workspace box."""
+    if not all(math.isfinite(v) for v in home):
+        raise ConfigError(f"{where}: expected finite numbers, got {home!r}")
+    if math.sqrt(sum(v * v for v in home[3:])) < 1e-6:
+        raise ConfigError(f"{where}: the quaternion [qw, qx, qy, qz] = {home[3:]!r} has zero norm")
+    lo, hi = safety.workspace_min, safety.workspace_max
+    if any(not lo[i] <= home[i] <= hi[i] for i in range(3)):
+        raise ConfigError(
+            f"{where}: position {home[:3]!r} is outside the workspace box {list(lo)} .. {list(hi)} "
+            "(safety.workspace_min/max): move the home pose inside the box"
+        )
 
 
 def load_config(path: str | os.PathLike[str]) -> RobotConfig:

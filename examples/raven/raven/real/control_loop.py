@@ -160,7 +160,9 @@ class ControlLoop:
         """Grab frames and arm states, check the frames, build the observation."""
         frames = grab_frames(self.cameras)
         states = {name: arm.read_state() for name, arm in self.arms.items()}
-        self.safety.check_frames(frames, self.clock())
+        now = self.clock()
+        self.safety.check_frames(frames, now)
+        self.safety.check_arm_states(states, now)
         return build_observation(frames, states), states
 
     def step(self, index: int) -> StepInfo:

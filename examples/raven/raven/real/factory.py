@@ -21,7 +21,7 @@ from .config import RobotConfig
 from .protocols import Arm, Camera, FixedExtrinsics, HandEyeExtrinsics, TeleopCommand
 from .safety import SafetyFilter
 
-__all__ = ["Hardware", "build_hardware", "build_safety", "build_teleop", "home_pose"]
+__all__ = ["Hardware", "build_hardware", "build_safety", "build_teleop", "home_pose", "move_home"]
 
 log = logging.getLogger(__name__)
 
@@ -89,6 +89,20 @@ def home_pose(config: RobotConfig) -> SE3 | None:
         return None
     q = np.asarray(h[3:], dtype=np.float64)
     return SE3.from_pos_quat_wxyz(torch.tensor(h[:3], dtype=torch.float64), torch.from_numpy(q / np.linalg.norm(q)))
+
+
+def move_home(arm: Any, config: RobotConfig, safety: SafetyFilter) -> bool:
+    """Move ``arm`` to ``robot.home`` (``moveL``) after :meth:`SafetyFilter.check_home`; ``False`` if there is none.
+
+    Raises:
+        SafetyViolation: the home pose is not finite or lies outside the workspace box.
+    """
+    home = home_pose(config)
+    if home is None or not hasattr(arm, "move_to"):
+        return False
+    safety.check_home(home, "robot.home")
+    arm.move_to(home)
+    return True
 
 
 def _build_sim(config: RobotConfig) -> Hardware:

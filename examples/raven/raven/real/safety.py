@@ -13,8 +13,11 @@ Clamping into the box first and limiting the step second keeps both guarantees w
 (a step between two points of a convex box stays inside it); an arm that starts outside moves back towards it in
 limited steps.
 
-:meth:`SafetyFilter.check_frames` rejects frames older than ``stale_frame_timeout_s`` and frame sets whose
-timestamps spread more than ``sync_tolerance_s``: the control loop stops the arm on either.
+:meth:`SafetyFilter.check_frames` rejects frames older than ``stale_frame_timeout_s``, frames stamped more than
+``sync_tolerance_s`` in the future (a clock mix-up: such a frame would otherwise never become stale) and frame sets
+whose timestamps spread more than ``sync_tolerance_s``; :meth:`SafetyFilter.check_arm_states` applies the same age
+rules to the arms' states: the control loop stops the arm on any of them. :meth:`SafetyFilter.check_home` refuses a
+home pose (a long ``moveL``, not a servo step) that is not finite or lies outside the workspace box.
 """
 
 from __future__ import annotations
@@ -181,15 +184,45 @@ class SafetyFilter:
             raise SafetyViolation("no camera frames")
         stamps = {name: float(f.timestamp) for name, f in frames.items()}
         for name, ts in stamps.items():
-            age = now - ts
-            if not math.isfinite(age) or age > self.limits.stale_frame_timeout_s:
-                raise SafetyViolation(
-                    f"stale frame from camera {name!r}: {age:.3f} s old, the limit is "
-                    f"{self.limits.stale_frame_timeout_s:.3f} s (camera stalled or disconnected?)"
-                )
+            self._check_age(f"frame from camera {name!r}", now - ts, "camera stalled or disconnected?")
         spread = max(stamps.values()) - min(stamps.values())
         if spread > self.limits.sync_tolerance_s:
             raise SafetyViolation(
                 f"camera frames out of sync: timestamps {stamps} spread {spread:.3f} s, the tolerance is "
                 f"{self.limits.sync_tolerance_s:.3f} s"
+            )
+
+    def _check_age(self, what: str, age: float, hint: str) -> None:
+        lim = self.limits
+        if not math.isfinite(age):
+            raise SafetyViolation(f"stale {what}: no valid timestamp (age {age}): {hint}")
+        if age > lim.stale_frame_timeout_s:
+            raise SafetyViolation(f"stale {what}: {age:.3f} s old, the limit is {lim.stale_frame_timeout_s:.3f} s ({hint})")
+        if age < -lim.sync_tolerance_s:
+            raise SafetyViolation(
+                f"{what} is stamped {-age:.3f} s in the future (more than sync_tolerance_s = {lim.sync_tolerance_s:.3f} s): "
+                "its clock is not the control loop's monotonic clock"
+            )
+
+    def check_arm_states(self, states: Mapping[str, ArmState], now: float) -> None:
+        """Raise :class:`SafetyViolation` when an arm's state is stale, from the future or has no timestamp.
+
+        Args:
+            states: one :class:`ArmState` per arm name.
+            now: the current host monotonic time, seconds.
+        """
+        for name, state in states.items():
+            self._check_age(f"state of arm {name!r}", now - float(state.timestamp), "arm connection stalled?")
+
+    def check_home(self, pose: SE3, name: str = "robot.home") -> None:
+        """Raise :class:`SafetyViolation` unless the home ``pose`` (TCP-to-world) is finite and inside the box."""
+        m = pose.as_matrix().detach().double().cpu().numpy()
+        if not np.all(np.isfinite(m)):
+            raise SafetyViolation(f"{name}: expected a finite pose, got {m.tolist()}")
+        lo, hi = np.asarray(self.limits.workspace_min), np.asarray(self.limits.workspace_max)
+        p = m[:3, 3]
+        if np.any(p < lo) or np.any(p > hi):
+            raise SafetyViolation(
+                f"{name}: position {p.round(4).tolist()} is outside the workspace box {list(lo)} .. {list(hi)}: "
+                "move the home pose inside safety.workspace_min/max"
             )

@@ -131,7 +131,8 @@ class SimArm(_ContextManager):
         r = self.robot.obs["robots"][self.name]
         pose = SE3.from_pos_quat_wxyz(torch.as_tensor(np.asarray(r["eef_pos"], np.float64)),
                                       torch.as_tensor(np.asarray(r["eef_quat_wxyz"], np.float64)))
-        return ArmState(pose=pose, gripper=np.asarray(r["gripper"], np.float64).copy(), timestamp=self.robot.stamp)
+        # a paused simulation does not move between steps: its state is current when it is read
+        return ArmState(pose=pose, gripper=np.asarray(r["gripper"], np.float64).copy(), timestamp=time.monotonic())
 
     def command(self, command: ArmCommand) -> None:
         if not isinstance(command, ArmCommand):
