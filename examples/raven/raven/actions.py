@@ -29,6 +29,8 @@ __all__ = [
     "absolute_to_relative",
     "relative_to_absolute",
     "relative_to_poses",
+    "absolute_to_vectors",
+    "vectors_to_absolute",
 ]
 
 ACTION_DIM = 10
@@ -94,3 +96,27 @@ def relative_to_absolute(eef_pose: SE3, relative: Tensor) -> tuple[Tensor, Tenso
     absolute = eef_pose.unsqueeze(-1) @ rel
     pos, quat = absolute.to_pos_quat_wxyz()
     return pos, quat, gripper
+
+
+def absolute_to_vectors(target_pos: Tensor, target_quat_wxyz: Tensor, gripper: Tensor) -> Tensor:
+    """Absolute world-frame targets as 10-vectors for policies that regress them directly (bc, RAVEN-abs,
+    Diffusion Policy): ``(..., 3)``, ``(..., 4)`` (renormalized), ``(..., 1)`` -> ``(..., 10)`` =
+    (position, 6D rotation, gripper)."""
+    _check_last(target_pos, 3, "target_pos")
+    _check_last(target_quat_wxyz, 4, "target_quat_wxyz")
+    _check_last(gripper, 1, "gripper")
+    from geotok.groups import quat_wxyz_to_matrix
+
+    q = target_quat_wxyz / target_quat_wxyz.norm(dim=-1, keepdim=True)
+    rot = matrix_to_rot6d(quat_wxyz_to_matrix(q.to(target_pos.dtype)))
+    return torch.cat([target_pos, rot, gripper.to(target_pos.dtype)], -1)
+
+
+def vectors_to_absolute(vectors: Tensor) -> tuple[Tensor, Tensor, Tensor]:
+    """Inverse of :func:`absolute_to_vectors`: ``(..., 10)`` -> ``(target_pos (..., 3), target_quat_wxyz (..., 4),
+    gripper (..., 1))``; the 6D part is projected onto SO(3) by Gram-Schmidt."""
+    _check_last(vectors, ACTION_DIM, "vectors")
+    from geotok.groups import matrix_to_quat_wxyz
+
+    quat = matrix_to_quat_wxyz(rot6d_to_matrix(vectors[..., ROTATION]))
+    return vectors[..., TRANSLATION], quat, vectors[..., GRIPPER]

@@ -119,13 +119,14 @@ def latest_checkpoint(path: str | os.PathLike) -> Path | None:
 def save_model(directory: str | os.PathLike, state_dict: Mapping[str, Tensor], config: Config) -> None:
     """Write ``model.safetensors`` and ``config.json`` into ``directory`` (each atomically)."""
     directory = Path(directory)
-    atomic_write_bytes(directory / MODEL_FILE, _safetensors_bytes(state_dict, {"format": "raven"}))
+    metadata = {"format": "raven", "policy": str(config.policy)}
+    atomic_write_bytes(directory / MODEL_FILE, _safetensors_bytes(state_dict, metadata))
     atomic_write_bytes(directory / CONFIG_FILE, config.to_json().encode())
 
 
 def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", dtype: torch.dtype | None = None):
-    """Rebuild the network of a checkpoint (or run) directory: a :class:`raven.model.RavenModel`, or the
-    baseline :class:`raven.baseline.diffpo.DiffusionPolicyModel` when the config's ``policy`` is ``"diffpo"``.
+    """Rebuild the network of a checkpoint (or run) directory: the registered policy named by the config's
+    ``policy`` (:mod:`raven.policies`; a config without one, written before there was a choice, is RAVEN's).
 
     Returns:
         ``(model, config)``, the model in eval mode on ``device``.
@@ -147,8 +148,9 @@ def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", d
 
 
 def load_policy(path: str | os.PathLike, *, device: str | torch.device = "cpu", **policy_kwargs):
-    """A ready :class:`raven.policy.RavenPolicy` from a checkpoint or run directory (newest checkpoint)."""
-    from raven.policy import RavenPolicy
+    """A ready closed-loop policy (:class:`raven.policy.RavenPolicy`, or the policy's own wrapper) from a
+    checkpoint or run directory (newest checkpoint)."""
+    from raven.policies import get_policy
 
     model, config = load_model(path, device=device)
-    return RavenPolicy(model, config, device=device, **policy_kwargs)
+    return get_policy(config.policy).closed_loop()(model, config, device=device, **policy_kwargs)

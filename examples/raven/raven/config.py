@@ -152,16 +152,49 @@ class Config:
     train: TrainConfig = field(default_factory=TrainConfig)
     diffpo: DiffPoConfig = field(default_factory=DiffPoConfig)  # used when policy == "diffpo"
 
+    def __post_init__(self) -> None:
+        # the sections of the policies registered in raven.policies other than the fields above, by name
+        # (only those used are created and saved: a bc config has a "bc" section, a raven config none)
+        self.__dict__.setdefault("_policy_sections", {})
+
+    def __getattr__(self, name: str) -> Any:
+        # called only for names that are not fields: a registered policy's section, created on first use
+        if name.startswith("_"):
+            raise AttributeError(name)
+        sections = self.__dict__.setdefault("_policy_sections", {})
+        if name not in sections:
+            section_cls = _policy_section_cls(name)
+            if section_cls is None:
+                raise AttributeError(f"{type(self).__name__} has no section or attribute {name!r}")
+            sections[name] = section_cls()
+        return sections[name]
+
+    def section(self, name: str) -> Any:
+        """The section ``name``: a field above or a registered policy's own section."""
+        return getattr(self, name)
+
+    def section_names(self) -> tuple[str, ...]:
+        """The sections this config holds: the fields above, then the policy sections in use."""
+        fixed = tuple(f.name for f in dataclasses.fields(self) if f.name not in ("preset", "policy"))
+        return fixed + tuple(n for n in self.__dict__.get("_policy_sections", {}) if n not in fixed)
+
     def to_dict(self) -> dict[str, Any]:
-        """Plain JSON-compatible dictionary."""
-        return dataclasses.asdict(self)
+        """Plain JSON-compatible dictionary (the fields above, plus the policy sections in use)."""
+        data = dataclasses.asdict(self)
+        spec_section = _policy_section_name(self.policy)
+        if spec_section is not None and spec_section not in data:
+            getattr(self, spec_section)  # the active policy's section is always saved
+        for name, section in self.__dict__.get("_policy_sections", {}).items():
+            data[name] = dataclasses.asdict(section)
+        return data
 
     def to_json(self, indent: int = 2) -> str:
         return json.dumps(self.to_dict(), indent=indent, sort_keys=True)
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> "Config":
-        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``."""
+        """Inverse of :meth:`to_dict`; unknown keys raise ``ValueError``. A dict without ``policy`` (written
+        before there was a choice) is RAVEN's."""
         if not isinstance(data, dict):
             raise TypeError(f"data: expected a dict, got {type(data).__name__}")
         kwargs: dict[str, Any] = {}
@@ -173,10 +206,15 @@ class Config:
                 kwargs[f.name] = str(value)
             else:
                 kwargs[f.name] = _section_from_dict(_SECTIONS[f.name], value, f.name)
-        unknown = set(data) - {f.name for f in dataclasses.fields(cls)}
-        if unknown:
-            raise ValueError(f"data: unknown config sections {sorted(unknown)}")
-        return cls(**kwargs)
+        extra = {}
+        for name in set(data) - {f.name for f in dataclasses.fields(cls)}:
+            section_cls = _policy_section_cls(name)
+            if section_cls is None:
+                raise ValueError(f"data: unknown config section {name!r}")
+            extra[name] = _section_from_dict(section_cls, data[name], name)
+        cfg = cls(**kwargs)
+        cfg.__dict__["_policy_sections"].update(extra)
+        return cfg
 
     @classmethod
     def from_json(cls, text: str) -> "Config":
@@ -184,6 +222,25 @@ class Config:
 
 
 _SECTIONS = {"model": ModelConfig, "flow": FlowConfig, "data": DataConfig, "train": TrainConfig, "diffpo": DiffPoConfig}
+
+
+def _policy_section_cls(name: str) -> type | None:
+    """The dataclass of a registered policy's own section called ``name`` (not one of the fields of Config)."""
+    if name in _SECTIONS:
+        return None
+    from raven.policies.registry import section_owner
+
+    spec = section_owner(name)
+    return spec.config_cls if spec is not None else None
+
+
+def _policy_section_name(policy: str) -> str | None:
+    from raven.policies.registry import get_policy
+
+    try:
+        return get_policy(policy).section
+    except ValueError:
+        return None
 
 
 def _section_from_dict(section_cls: type, data: dict[str, Any], name: str) -> Any:
@@ -275,11 +332,24 @@ def _cpu_small() -> Config:
 PRESETS = {"paper": _paper, "cpu-small": _cpu_small}
 
 
-def preset(name: str) -> Config:
-    """A fresh :class:`Config` of the named preset (``"paper"`` or ``"cpu-small"``)."""
+def preset(name: str, policy: str | None = None) -> Config:
+    """A fresh :class:`Config` of the named preset (``"paper"`` or ``"cpu-small"``).
+
+    With ``policy`` (a name registered in :mod:`raven.policies`), ``config.policy`` is set and that policy's
+    own adjustment of the preset is applied (its training budget, the sizes of its section).
+    """
     if name not in PRESETS:
         raise ValueError(f"name: unknown preset {name!r}; expected one of {sorted(PRESETS)}")
-    return PRESETS[name]()
+    cfg = PRESETS[name]()
+    if policy is not None:
+        from raven.policies.registry import get_policy
+
+        spec = get_policy(policy)
+        cfg.policy = spec.name
+        adjust = spec.presets.get(name)
+        if adjust is not None:
+            adjust(cfg)
+    return cfg
 
 
 def parse_overrides(args: Sequence[str]) -> list[tuple[str, str]]:
@@ -312,8 +382,11 @@ def apply_overrides(cfg: Config, overrides: Sequence[str] | Sequence[tuple[str, 
     for key, value in pairs:
         key = key.replace("-", "_")
         section_name, _, field_name = key.partition(".")
-        if section_name not in _SECTIONS or not field_name:
-            raise ValueError(f"overrides: unknown key {key!r}; expected section.field with section in {sorted(_SECTIONS)}")
+        if (section_name not in _SECTIONS and _policy_section_cls(section_name) is None) or not field_name:
+            known = sorted({*_SECTIONS, *cfg.section_names()})
+            if _policy_section_name(cfg.policy):
+                known = sorted({*known, _policy_section_name(cfg.policy)})
+            raise ValueError(f"overrides: unknown key {key!r}; expected section.field with section in {known}")
         section = getattr(cfg, section_name)
         hints = typing.get_type_hints(type(section))
         if field_name not in hints:

@@ -21,7 +21,7 @@ from torch import Tensor, nn
 
 from raven.actions import ACTION_DIM, GRIPPER, TRANSLATION
 
-__all__ = ["MinMax", "Normalizer"]
+__all__ = ["MinMax", "Standardize", "Normalizer"]
 
 _RANGE_EPS = 1e-4
 
@@ -53,6 +53,34 @@ class MinMax(nn.Module):
 
     def unnormalize(self, y: Tensor) -> Tensor:
         return y / self.scale.to(y.dtype) + self.centre.to(y.dtype)
+
+
+class Standardize(nn.Module):
+    """Affine map ``x -> (x - mean) / std`` per dimension (``std`` floored at ``min_std``).
+
+    Buffers: ``mean (D,)``, ``std (D,)``.
+    """
+
+    def __init__(self, dim: int, min_std: float = 1e-3) -> None:
+        super().__init__()
+        self.min_std = float(min_std)
+        self.register_buffer("mean", torch.zeros(dim))
+        self.register_buffer("std", torch.ones(dim))
+
+    @torch.no_grad()
+    def fit(self, values: Tensor) -> None:
+        """Set the statistics from samples ``(N, D)``."""
+        if values.ndim != 2 or values.shape[1] != self.mean.shape[0] or values.shape[0] == 0:
+            raise ValueError(f"values: expected (N > 0, {self.mean.shape[0]}), got {tuple(values.shape)}")
+        v = values.double()
+        self.mean.copy_(v.mean(0))
+        self.std.copy_(v.std(0, correction=0).clamp_min(self.min_std))
+
+    def normalize(self, x: Tensor) -> Tensor:
+        return (x - self.mean.to(x.dtype)) / self.std.to(x.dtype)
+
+    def unnormalize(self, y: Tensor) -> Tensor:
+        return y * self.std.to(y.dtype) + self.mean.to(y.dtype)
 
 
 class Normalizer(nn.Module):

@@ -31,14 +31,14 @@ from raven.data.transforms import center_crop_observation, resize_observation
 from raven.model import RavenModel
 
 if TYPE_CHECKING:
-    from raven.baseline.diffpo import DiffusionPolicyModel
+    from raven.policies.base import PolicyModel
 
 __all__ = ["RavenPolicy"]
 
 
 class RavenPolicy:
-    """Closed-loop wrapper around a trained :class:`~raven.model.RavenModel` (or the baseline
-    :class:`~raven.baseline.diffpo.DiffusionPolicyModel`, which has the same ``predict_absolute``).
+    """Closed-loop wrapper around a trained policy network: :class:`~raven.model.RavenModel` or any other
+    registered policy's (:class:`raven.policies.base.PolicyModel`: whatever has ``predict_absolute``).
 
     Args:
         model: the network (put in eval mode here).
@@ -51,17 +51,16 @@ class RavenPolicy:
 
     def __init__(
         self,
-        model: RavenModel | DiffusionPolicyModel,
+        model: RavenModel | PolicyModel,
         config: Config,
         *,
         device: str | torch.device = "cpu",
         n_action_steps: int | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
-        from raven.baseline.diffpo import DiffusionPolicyModel
-
-        if not isinstance(model, (RavenModel, DiffusionPolicyModel)):
-            raise TypeError(f"model: expected a RavenModel or DiffusionPolicyModel, got {type(model).__name__}")
+        if not isinstance(model, torch.nn.Module) or not callable(getattr(model, "predict_absolute", None)):
+            raise TypeError(f"model: expected a policy network with predict_absolute (raven.policies.base.PolicyModel), "
+                            f"got {type(model).__name__}")
         self.model = model.to(device).eval()
         self.config = config
         self.device = torch.device(device)

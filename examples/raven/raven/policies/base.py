@@ -38,9 +38,11 @@ class PolicyModel(nn.Module):
 
     config: Any
 
-    def compute_loss(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
+    def compute_loss(self, batch: Mapping[str, Any], generator: torch.Generator | None = None) -> dict[str, Tensor]:
         """The training loss of a batch: ``{"loss": scalar, ...}``; ``loss`` is optimised, and the keys of
-        :data:`LOSS_KEYS` that are present are logged (``loss_translation``, ``loss_rotation``, ``loss_gripper``)."""
+        :data:`LOSS_KEYS` that are present are logged (``loss_translation``, ``loss_rotation``, ``loss_gripper``).
+        Validation passes a seeded ``generator`` for whatever the loss draws (noise, times), so its values are
+        comparable across steps."""
         raise NotImplementedError
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
