@@ -36,6 +36,7 @@ from torch import Tensor, nn
 
 from geotok.cameras.base import CameraModel
 from geotok.groups.se3 import SE3
+from geotok.groups.validation import values_checked
 
 __all__ = ["cell_centers", "conv_geometry", "ray_frames", "as_extrinsics"]
 
@@ -177,7 +178,7 @@ def as_extrinsics(extrinsics: Any, name: str = "extrinsics") -> SE3:
     elif isinstance(extrinsics, Tensor):
         if extrinsics.ndim < 2 or extrinsics.shape[-2:] != (4, 4):
             raise ValueError(f"{name} must be an SE3 or a tensor of shape (..., 4, 4), got {tuple(extrinsics.shape)}")
-        if not bool(torch.isfinite(extrinsics.detach()).all()):
+        if values_checked() and not bool(torch.isfinite(extrinsics.detach()).all()):
             raise ValueError(f"{name} must be finite, got NaN or infinite values")
         try:
             pose = SE3.from_matrix(extrinsics)
@@ -185,7 +186,9 @@ def as_extrinsics(extrinsics: Any, name: str = "extrinsics") -> SE3:
             raise ValueError(f"{name} is not a rigid camera-to-world transform: {exc}") from None
     else:
         raise TypeError(f"{name} must be an SE3 or a torch.Tensor of shape (..., 4, 4), got {type(extrinsics).__name__}")
-    if not (bool(torch.isfinite(pose.rotation.detach()).all()) and bool(torch.isfinite(pose.translation.detach()).all())):
+    if values_checked() and not (
+        bool(torch.isfinite(pose.rotation.detach()).all()) and bool(torch.isfinite(pose.translation.detach()).all())
+    ):
         raise ValueError(f"{name} must be finite, got NaN or infinite values")
     return pose
 
@@ -226,7 +229,7 @@ def ray_frames(
     """
     if not isinstance(camera, CameraModel):
         raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
-    if bool(camera.is_mirrored.any()):
+    if values_checked() and bool(camera.is_mirrored.any()):
         raise ValueError(
             "camera is mirrored (fx * fy < 0, e.g. from a single-axis flip): its ray frames would be left-handed; "
             "flip both axes (a 180 degree roll, exact) or don't flip"

@@ -24,6 +24,7 @@ from torch import Tensor, nn
 from geotok.cameras.base import CameraModel
 from geotok.features import FeatureType
 from geotok.groups.se3 import SE3
+from geotok.groups.validation import values_checked
 from geotok.rays import as_extrinsics, ray_frames
 from geotok.tokens import GeometricTokens
 
@@ -129,7 +130,8 @@ class RayTokenizer(nn.Module):
             ) from None
         cells = feature_map.flatten(-2).transpose(-1, -2)  # (*B, H' W', C), row-major cells
         feats = self.proj(cells)  # (*B, H' W', dim)
-        mask = None if bool(valid.all()) else valid
+        # an all-valid mask is dropped eagerly; compiled code keeps it (same outputs, no graph break)
+        mask = None if values_checked() and bool(valid.all()) else valid
         return GeometricTokens(feats, _cast_pose(frames, feats.dtype), self.feature_type, mask)
 
     def forward_views(self, views: Sequence[tuple[Tensor, CameraModel, Any]]) -> GeometricTokens:

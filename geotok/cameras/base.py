@@ -34,6 +34,8 @@ from typing import Any, ClassVar, Sequence
 import torch
 from torch import Tensor
 
+from geotok.groups.validation import values_checked
+
 __all__ = ["CameraModel", "as_float_tensor"]
 
 
@@ -78,7 +80,7 @@ def _check_int(value: Any, name: str, *, minimum: int = 1) -> int:
 
 
 def _check_finite(t: Tensor, name: str) -> None:
-    if not bool(torch.isfinite(t).all()):
+    if values_checked() and not bool(torch.isfinite(t).all()):
         raise ValueError(f"{name} must be finite, got NaN or infinite values")
 
 
@@ -117,7 +119,7 @@ class CameraModel:
         self._K = K
         self.width = _check_int(width, "width")
         self.height = _check_int(height, "height")
-        if validate:
+        if validate and values_checked():  # value checks are skipped while torch.compile traces
             self._validate_intrinsics(allow_negative_focal)
 
     # ------------------------------------------------------------------ validation

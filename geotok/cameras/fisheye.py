@@ -42,6 +42,7 @@ from torch import Tensor
 
 from geotok.cameras.base import CameraModel, as_float_tensor
 from geotok.cameras.pinhole import _intrinsics_from_args
+from geotok.groups.validation import values_checked
 
 __all__ = ["FisheyeCamera", "EquidistantCamera", "distorted_angle", "distorted_angle_derivative"]
 
@@ -129,6 +130,7 @@ class FisheyeCamera(CameraModel):
                 raise ValueError(f"{name} must be a non-negative int, got {value!r}")
         self.bisection_steps = bisection_steps
         self.newton_steps = newton_steps
+        validate = validate and values_checked()  # value checks are skipped while torch.compile traces
         if validate and not bool(torch.isfinite(self._k.detach()).all()):
             raise ValueError("distortion must be finite, got NaN or infinite values")
         self._max_incidence = self._init_max_incidence(max_incidence, validate)

@@ -8,6 +8,11 @@ type) whose message names the argument and says what was expected, e.g.::
 The checks are meant for public entry points (constructors, conversions from user data).
 They read tensor values (``bool(...)`` on a reduction), so they synchronise with the device
 and should be kept out of hot inner loops; every geotok class offers an unchecked path.
+
+While :func:`torch.compile` traces (:func:`values_checked` is ``False``), the checks of tensor
+*values* (finite, orthonormal, unit norm) are skipped, so compiled code has no graph breaks; the
+checks of types and shapes still run. Validate data eagerly where it enters (the first eager
+call) when compiling a whole pipeline.
 """
 
 from __future__ import annotations
@@ -18,6 +23,7 @@ import torch
 from torch import Tensor
 
 __all__ = [
+    "values_checked",
     "check_tensor",
     "check_shape",
     "check_finite",
@@ -29,6 +35,15 @@ __all__ = [
     "format_shape",
     "det3",
 ]
+
+
+def values_checked() -> bool:
+    """Whether checks of tensor values run: ``False`` while :func:`torch.compile` traces.
+
+    A value check calls ``bool()`` on a tensor, which breaks the graph of compiled code (and
+    synchronises with the device); shape and type checks are static and always run.
+    """
+    return not torch.compiler.is_compiling()
 
 
 def format_shape(shape: Sequence[int | None], *, leading: bool = False) -> str:
@@ -111,7 +126,7 @@ def check_finite(x: Tensor, name: str) -> Tensor:
     Raises:
         ValueError: if ``x`` contains NaN or infinite values.
     """
-    if x.is_floating_point() or x.is_complex():
+    if (x.is_floating_point() or x.is_complex()) and values_checked():
         finite = torch.isfinite(x.detach())
         if not bool(finite.all()):
             n_bad = int((~finite).sum())
@@ -173,7 +188,7 @@ def check_rotation_matrix(R: Tensor, name: str, atol: float | None = None) -> Te
     check_tensor(R, name)
     check_shape(R, name, (3, 3))
     check_finite(R, name)
-    if R.numel() == 0:
+    if R.numel() == 0 or not values_checked():
         return R
     tol = rotation_tolerance(R.dtype) if atol is None else float(atol)
     Rd = R.detach()
@@ -212,7 +227,7 @@ def check_unit_quaternion(q: Tensor, name: str, atol: float | None = None) -> Te
     check_tensor(q, name)
     check_shape(q, name, (4,))
     check_finite(q, name)
-    if q.numel() == 0:
+    if q.numel() == 0 or not values_checked():
         return q
     tol = quaternion_tolerance(q.dtype) if atol is None else float(atol)
     err = (torch.linalg.vector_norm(q.detach(), dim=-1) - 1).abs().amax()

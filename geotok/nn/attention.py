@@ -193,6 +193,8 @@ class GTAttention(nn.Module):
         )
 
     def _key_weight_versions(self) -> tuple[tuple[int, int], ...]:
+        if torch.compiler.is_compiling():  # versions are runtime values; a cache made and used in one compiled call
+            return ()
         params = (self.k_proj.weight, self.k_proj.bias, self.v_proj.weight, self.v_proj.bias)
         return tuple((id(p), p._version) for p in params if p is not None)
 

@@ -133,8 +133,9 @@ class FlowMatching:
         t0, dt = time_schedule(self.num_steps, self.schedule, self.exp_scale, dtype=torch.float64)
         trajectory = [x]
         for k in range(self.num_steps):
-            t = torch.full((x.shape[0],), float(t0[k]), dtype=x.dtype, device=x.device)
-            x = x + float(dt[k]) * velocity(x, t)
+            # tensors, not float(): no host round trip, and torch.compile keeps one graph
+            t = t0[k].to(dtype=x.dtype, device=x.device).expand(x.shape[0])
+            x = x + dt[k].to(dtype=x.dtype, device=x.device) * velocity(x, t)
             if return_trajectory:
                 trajectory.append(x)
         return (x, trajectory) if return_trajectory else x
