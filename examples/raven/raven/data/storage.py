@@ -36,12 +36,14 @@ import os
 import re
 import socket
 import uuid
+import warnings
 from pathlib import Path
 from typing import Any, Iterator, Mapping, Sequence
 
 import numpy as np
 
 from ..atomic import atomic_write_text, commit_temp_file
+from ..errors import DatasetError
 from .format import (
     CAMERA_MODELS,
     FORMAT_NAME,
@@ -79,9 +81,13 @@ ROBOT_FIELDS = ("eef_pos", "eef_quat_wxyz", "gripper")
 ACTION_FIELDS = ("target_pos", "target_quat_wxyz", "gripper")
 CAMERA_PARAM_FIELDS = ("intrinsics", "extrinsics")
 _TMP_PREFIX = ".tmp-"
+#: episode metadata field naming what an episode is (``"seed:12"``, ``"demo:<file>:demo_3"``): a dataset holds
+#: at most one episode per key, whatever the number of writers
+EPISODE_KEY = "episode_key"
+CLAIM_DIR = ".claims"
 
 
-class DatasetFormatError(ValueError):
+class DatasetFormatError(DatasetError):
     """A file or directory is not a (readable) RAVEN episode dataset."""
 
 
@@ -395,12 +401,17 @@ def _read_meta(root: Path) -> dict[str, Any]:
     if root.is_file():
         _reject_single_file(root)
     path = root / META_FILE
+    if not root.exists():
+        raise DatasetFormatError(f"dataset: the directory {str(root)!r} does not exist (check the path)", root)
     if not path.is_file():
-        raise DatasetFormatError(f"{str(root)!r} is not a RAVEN dataset: {META_FILE} is missing")
+        raise DatasetFormatError(f"{str(root)!r} is not a RAVEN dataset: {META_FILE} is missing", root)
     try:
         meta = json.loads(path.read_text(encoding="utf-8"))
-    except json.JSONDecodeError as exc:
-        raise DatasetFormatError(f"{path}: not valid JSON ({exc})") from exc
+    except (json.JSONDecodeError, UnicodeDecodeError) as exc:
+        raise DatasetFormatError(f"{path}: not valid JSON text ({exc}); restore it or rebuild it with "
+                                 f"`python examples/raven/check_dataset.py {root} --repair`", path) from None
+    if not isinstance(meta, dict):
+        raise DatasetFormatError(f"{path}: expected a JSON object, got {type(meta).__name__}", path)
     if meta.get("format") != FORMAT_NAME:
         raise DatasetFormatError(f"{path}: format is {meta.get('format')!r}, expected {FORMAT_NAME!r}")
     if int(meta.get("version", -1)) > FORMAT_VERSION:
@@ -446,6 +457,7 @@ def _episode_summary(f: Any) -> dict[str, Any]:
         "cameras": {n: {"model": str(g.attrs["model"]), "height": int(g["rgb"].shape[1]), "width": int(g["rgb"].shape[2])} for n, g in f["cameras"].items()},
         "robots": {n: {"gripper_dim": int(g["gripper"].shape[1])} for n, g in f["robots"].items()},
         "success": meta.get("success"),
+        "key": meta.get(EPISODE_KEY),
     }
 
 
@@ -576,7 +588,8 @@ class DatasetWriter:
         return len(_list_episode_files(self.root))
 
     def add_episode(self, episode: Episode) -> int:
-        """Write ``episode`` atomically; returns its index."""
+        """Write ``episode`` atomically; returns its index, or ``None`` when the dataset already holds an episode
+        with its ``episode_key`` (:data:`EPISODE_KEY`): nothing is written then."""
         if not isinstance(episode, Episode):
             raise TypeError(f"episode: expected an Episode, got {type(episode).__name__}")
         writer = _EpisodeFileWriter(self.root / EPISODE_DIR, self.compression, self.compression_level)
@@ -590,6 +603,45 @@ class DatasetWriter:
     def record_episode(self, metadata: Mapping[str, Any] | None = None) -> EpisodeRecorder:
         """Start streaming a new episode; use as ``with writer.record_episode() as rec: rec.add_step(obs, act)``."""
         return EpisodeRecorder(self, metadata)
+
+    def episode_keys(self) -> set[str]:
+        """The ``episode_key`` metadata values of the episodes in the dataset (see :data:`EPISODE_KEY`)."""
+        with self._lock():
+            current = _read_meta(self.root)
+            self._reconcile(current)
+            return self._keys(current)
+
+    @staticmethod
+    def _keys(current: Mapping[str, Any]) -> set[str]:
+        return {e["key"] for e in current.get("episodes", []) if e.get("key") is not None}
+
+    def claim(self, key: str) -> bool:
+        """Claim ``key`` for this process before producing its episode: ``False`` when the dataset already holds it
+        or a live process (of this host) claimed it. Claims of dead processes are broken; :meth:`release` ends one.
+        A claim saves duplicate work; the commit-time check of :data:`EPISODE_KEY` makes duplicates impossible.
+        """
+        claim_dir = self.root / CLAIM_DIR
+        claim_dir.mkdir(exist_ok=True)
+        path = claim_dir / _claim_name(key)
+        with self._lock():
+            current = _read_meta(self.root)
+            self._reconcile(current)
+            if key in self._keys(current):
+                return False
+            if path.exists():
+                try:
+                    host, pid = path.read_text().split(":")
+                    if host != socket.gethostname() or _pid_alive(int(pid)):
+                        return False
+                except (OSError, ValueError):
+                    pass
+            path.write_text(f"{socket.gethostname()}:{os.getpid()}")
+        return True
+
+    def release(self, key: str) -> None:
+        """End this process's claim of ``key`` (after its episode was committed or dropped)."""
+        with contextlib.suppress(OSError):
+            (self.root / CLAIM_DIR / _claim_name(key)).unlink()
 
     # -- internals ---------------------------------------------------------------------
     @contextlib.contextmanager
@@ -620,13 +672,23 @@ class DatasetWriter:
                         (d / entry).unlink()
 
     def _merge_meta(self, current: dict[str, Any], meta: DatasetMeta) -> None:
+        has_episodes = bool(_list_episode_files(self.root))
+        if not has_episodes:  # nothing was written yet: the new declarations replace the old (a failed run's typo)
+            for key in ("task", "control_freq"):
+                if getattr(meta, key) is not None:
+                    current[key] = getattr(meta, key)
+            if meta.camera_models:
+                current["cameras"] = {n: {"model": m} for n, m in meta.camera_models.items()}
+            if meta.robot_names:
+                current["robots"] = {n: {} for n in meta.robot_names}
+            current["metadata"] = {**current.get("metadata", {}), **meta.metadata}
+            return
         for key in ("task", "control_freq"):
             given = getattr(meta, key)
             if given is not None:
                 if current.get(key) is not None and current[key] != given:
                     raise ValueError(f"meta.{key}: the dataset at {str(self.root)!r} has {current[key]!r}, got {given!r}")
                 current[key] = given
-        has_episodes = bool(_list_episode_files(self.root))
         if meta.camera_models:
             if has_episodes and set(meta.camera_models) != set(current["cameras"]):
                 raise ValueError(
@@ -655,11 +717,17 @@ class DatasetWriter:
         for index, rel in _list_episode_files(self.root):
             entry = known.get(rel)
             if entry is None:
-                with _h5py().File(self.root / rel, "r") as f:
-                    _check_episode_file(f, rel)
-                    summary = _episode_summary(f)
+                try:
+                    with _h5py().File(self.root / rel, "r") as f:
+                        _check_episode_file(f, rel)
+                        summary = _episode_summary(f)
+                except (OSError, KeyError, DatasetError) as exc:  # a damaged file blocks no writer: left out, named
+                    warnings.warn(f"{rel}: damaged episode file left out of meta.json ({exc}); "
+                                  f"`check_dataset.py {self.root} --repair` moves it to quarantine/", stacklevel=3)
+                    continue
                 self._check_against(current, summary, rel)
-                entry = {"index": index, "file": rel, "num_steps": summary["num_steps"], "success": summary["success"]}
+                entry = {"index": index, "file": rel, "num_steps": summary["num_steps"], "success": summary["success"],
+                         "key": summary.get("key")}
             episodes.append(entry)
         current["episodes"] = episodes
         current["num_episodes"] = len(episodes)
@@ -697,9 +765,10 @@ class DatasetWriter:
             },
             "robots": {n: {"gripper_dim": int(writer._lowdim[f"robots/{n}/gripper"][0].shape[1])} for n in (writer._robots or [])},
             "success": (metadata or {}).get("success"),
+            "key": (metadata or {}).get(EPISODE_KEY),
         }
 
-    def _commit(self, writer: _EpisodeFileWriter, metadata: Mapping[str, Any] | None) -> int:
+    def _commit(self, writer: _EpisodeFileWriter, metadata: Mapping[str, Any] | None) -> int | None:
         if writer.num_steps == 0:
             writer.abort()
             raise ValueError("episode: expected at least one step, got none (nothing was written)")
@@ -712,6 +781,9 @@ class DatasetWriter:
             current = _read_meta(self.root)
             self._reconcile(current)
             summary = self._summary_of_pending(writer, metadata)
+            if summary["key"] is not None and summary["key"] in self._keys(current):
+                writer.abort()  # another writer got there first: the dataset keeps one episode per key
+                return None
             try:
                 self._check_against(current, summary, "episode")
             except BaseException:
@@ -721,11 +793,18 @@ class DatasetWriter:
             index = files[-1][0] + 1 if files else 0
             rel = f"{EPISODE_DIR}/episode_{index:06d}.h5"
             writer.commit(self.root / rel, metadata)
-            current["episodes"].append({"index": index, "file": rel, "num_steps": summary["num_steps"], "success": summary["success"]})
+            current["episodes"].append({"index": index, "file": rel, "num_steps": summary["num_steps"],
+                                        "success": summary["success"], "key": summary["key"]})
             current["num_episodes"] = len(current["episodes"])
             current["num_steps"] = int(sum(e["num_steps"] for e in current["episodes"]))
             self._write_meta(current)
         return index
+
+
+def _claim_name(key: str) -> str:
+    import hashlib
+
+    return hashlib.sha1(key.encode()).hexdigest()[:20]
 
 
 def _pid_alive(pid: int) -> bool:
@@ -746,18 +825,39 @@ class EpisodeDataset:
 
     Args:
         root: dataset directory (with ``meta.json``).
-        check: open every episode file now and check its structure, in particular that every camera has
-            intrinsics and extrinsics (:class:`MissingCameraParametersError` otherwise). With ``False`` the
-            check happens when an episode is first opened.
+        check: open every episode file now and check its structure (in particular that every camera has
+            intrinsics and extrinsics: :class:`MissingCameraParametersError` otherwise) and its values
+            (shapes, finite, unit quaternions, rigid extrinsics: :func:`raven.data.check.check_episode_values`).
+            With ``False`` the checks happen when an episode is first opened.
+        skip_damaged: leave out (with a warning) the episode files that cannot be read or fail the checks,
+            instead of raising a :class:`~raven.errors.DatasetError` naming the first one; they are listed in
+            :attr:`damaged`. Needs ``check=True``.
 
     The object can be pickled (for ``DataLoader`` workers): open handles are not pickled, each process
     opens its own.
     """
 
-    def __init__(self, root: str | os.PathLike, *, check: bool = True) -> None:
+    def __init__(self, root: str | os.PathLike, *, check: bool = True, skip_damaged: bool = False) -> None:
         self.root = Path(root)
         self._meta = _read_meta(self.root)
         files = _list_episode_files(self.root)
+        #: ``(file, reason)`` of the episode files left out by ``skip_damaged``
+        self.damaged: list[tuple[str, str]] = []
+        if skip_damaged:
+            if not check:
+                raise ValueError("skip_damaged: needs check=True")
+            from .check import check_episode_file
+
+            kept = []
+            for index, rel in files:
+                try:
+                    check_episode_file(self.root / rel, rel)
+                except DatasetError as exc:
+                    self.damaged.append((rel, str(exc)))
+                    warnings.warn(f"skipping a damaged episode: {exc}", stacklevel=2)
+                else:
+                    kept.append((index, rel))
+            files = kept
         known = {e["file"]: e for e in self._meta.get("episodes", [])}
         self._files = [rel for _, rel in files]
         self._indices = [i for i, _ in files]
@@ -768,7 +868,9 @@ class EpisodeDataset:
         self._checked: set[int] = set()
         cams = self._meta.get("cameras") or {}
         if not cams and self._files:  # meta.json written before any episode: take the first episode's cameras
-            with _h5py().File(self.root / self._files[0], "r") as f:
+            from .check import open_episode_file
+
+            with open_episode_file(self.root / self._files[0], self._files[0]) as f:
                 _check_episode_file(f, self._files[0])
                 cams = _episode_summary(f)["cameras"]
         if self._files and not cams:
@@ -800,11 +902,17 @@ class EpisodeDataset:
         i = self._check_index(i)
         f = self._handles.get(i)
         if f is None:
-            f = _h5py().File(self.root / self._files[i], "r")
+            from .check import check_episode_values, open_episode_file
+
+            f = open_episode_file(self.root / self._files[i], self._files[i])
             if i not in self._checked:
                 try:
-                    _check_episode_file(f, self._files[i])
-                    self._check_consistent(f, self._files[i])
+                    try:
+                        _check_episode_file(f, self._files[i])
+                        self._check_consistent(f, self._files[i])
+                        check_episode_values(f, self._files[i])
+                    except (OSError, KeyError) as exc:
+                        raise DatasetError(f"{self._files[i]}: damaged episode file ({exc!r})", self.root / self._files[i]) from None
                 except BaseException:
                     f.close()
                     raise
@@ -939,6 +1047,17 @@ class EpisodeDataset:
             if camera not in f["cameras"]:
                 raise KeyError(f"camera: {camera!r} is not one of the dataset's cameras {self.camera_names}")
             ds = self._rgb[key] = f["cameras"][camera]["rgb"]
+        try:
+            return self._read_frames(ds, index)
+        except OSError as exc:  # bytes damaged inside the file: name it and the camera
+            raise DatasetError(
+                f"{self._files[key[0]]}: damaged image data in cameras/{camera}/rgb ({exc}); "
+                f"run `python examples/raven/check_dataset.py {self.root} --deep --repair` to quarantine it",
+                self.root / self._files[key[0]],
+            ) from None
+
+    @staticmethod
+    def _read_frames(ds: Any, index: slice | Sequence[int] | np.ndarray) -> np.ndarray:
         if isinstance(index, slice):
             return ds[index]
         idx = np.asarray(index, dtype=np.int64)
