@@ -106,6 +106,16 @@ class RavenPolicy:
                 self._actions.append({arm: {f: v[k] for f, v in fields.items()} for arm, fields in chunk.items()})
         return self._actions.popleft()
 
+    def observe(self, obs: Mapping[str, Any]) -> None:
+        """Add one observation step to the history without predicting (asynchronous deployment:
+        :mod:`raven.real.async_inference` observes every tick and predicts from :meth:`history_batch`)."""
+        self._push(obs)
+
+    def predict_chunk(self, history: Mapping[str, Any], noise: Tensor | None = None) -> dict[str, dict[str, np.ndarray]]:
+        """A whole chunk from a history batch taken earlier with :meth:`history_batch` (safe to run in another
+        thread while :meth:`observe` adds newer steps). Returns absolute targets as :meth:`predict_action_chunk`."""
+        return self._predict(noise, history)
+
     def needs_frames(self) -> bool:
         """Whether the observation of the next :meth:`select_action` call feeds a prediction.
 
@@ -184,8 +194,9 @@ class RavenPolicy:
             "robots": {r: {k: stack(lambda s, r=r, k=k: s["robots"][r][k]) for k in steps[0]["robots"][r]} for r in mc.robots},
         }
 
-    def _predict(self, noise: Tensor | None) -> dict[str, dict[str, np.ndarray]]:
-        out = self.model.predict_absolute(self.history_batch(), noise=noise, generator=self.generator)
+    def _predict(self, noise: Tensor | None, history: Mapping[str, Any] | None = None) -> dict[str, dict[str, np.ndarray]]:
+        batch = self.history_batch() if history is None else history
+        out = self.model.predict_absolute(batch, noise=noise, generator=self.generator)
         result = {}
         for arm, fields in out.items():
             result[arm] = {k: v[0].detach().cpu().double().numpy() for k, v in fields.items()}

@@ -16,6 +16,7 @@ Example (``examples/raven/configs/ur5_real.yaml``)::
              max_rotation_per_step: 0.2, stale_frame_timeout_s: 0.5, sync_tolerance_s: 0.1}
     teleop: {type: keyboard, translation_step: 0.01, rotation_step: 0.05}
     recording: {dataset: data/real/pick, task: pick, max_episode_steps: 600}
+    inference: {mode: async, blending: crossfade, margin_s: 0.05}   # default: {mode: sync}
 
 ``backend: sim`` replaces ``robot``/``gripper``/``cameras``/``calibration`` by a ``sim`` section (robosuite task,
 robot, cameras, image size, seed). Every key is checked: an unknown key (a typo) or a wrong value fails with the
@@ -31,6 +32,7 @@ from dataclasses import dataclass, field, fields
 from pathlib import Path
 from typing import Any
 
+from .async_inference import InferenceSettings
 from .safety import SafetyLimits
 
 __all__ = [
@@ -246,6 +248,7 @@ class RobotConfig:
     teleop: TeleopConfig = field(default_factory=TeleopConfig)
     recording: RecordingConfig = field(default_factory=RecordingConfig)
     sim: SimConfig = field(default_factory=SimConfig)
+    inference: InferenceSettings = field(default_factory=InferenceSettings)
     path: Path | None = None  # the file it was read from (relative paths resolve against its directory)
 
     def resolve(self, relative: str) -> Path:
@@ -262,7 +265,7 @@ class RobotConfig:
     @classmethod
     def from_dict(cls, data: Any, where: str = "robot.yaml") -> RobotConfig:
         top = {"backend", "rate_hz", "n_action_steps", "device", "calibration", "robot", "gripper", "cameras",
-               "safety", "teleop", "recording", "sim"}
+               "safety", "teleop", "recording", "sim", "inference"}
         d = _check_keys(data, top, where)
         cfg = cls()
         cfg.backend = _choice(d.get("backend", "real"), BACKENDS, f"{where}: backend")
@@ -285,6 +288,10 @@ class RobotConfig:
         cfg.teleop = _section(TeleopConfig, d.get("teleop"), f"{where}: teleop")
         cfg.recording = _section(RecordingConfig, d.get("recording"), f"{where}: recording")
         cfg.sim = _section(SimConfig, d.get("sim"), f"{where}: sim")
+        try:
+            cfg.inference = _section(InferenceSettings, d.get("inference"), f"{where}: inference")
+        except ValueError as exc:
+            raise ConfigError(str(exc)) from None
         if cfg.backend == "real":
             if not cfg.robot.host:
                 raise ConfigError(f"{where}: robot.host: the real backend needs the controller's IP address")

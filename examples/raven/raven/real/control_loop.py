@@ -7,8 +7,11 @@ One tick (5 Hz by default, the rate of the paper's demonstrations):
    timeout, all within the synchronisation tolerance of each other; otherwise stop;
 3. build the observation dict of the RAVEN data contract (``DESIGN.md``) with every camera's intrinsics and
    camera-to-world extrinsics *of this frame* (a wrist camera's follow the arm);
-4. ``policy.select_action(obs)``: the policy predicts a chunk of 16 absolute targets whenever its queue is empty
-   and returns the first 8 of each chunk, one per tick (``n_action_steps``);
+4. the action: synchronously, ``policy.select_action(obs)`` predicts a chunk of 16 absolute targets whenever its
+   queue is empty and returns the first 8 of each chunk, one per tick (``n_action_steps``); asynchronously
+   (``inference.mode: async``, :mod:`raven.real.async_inference`), the next chunk is predicted in the background
+   from the newest observation while the current one executes, and overlapping chunks are blended
+   (:mod:`raven.blending`);
 5. pass each arm's target through the safety filter (workspace box, per-step translation / rotation limits) and
    stream it to the arm.
 
@@ -26,6 +29,7 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
+from .async_inference import ChunkTickInfo, InferenceSettings, make_action_source
 from .protocols import Arm, ArmCommand, ArmState, Camera, CameraFrame
 from .safety import SafetyFilter, SafetyReport, SafetyViolation
 
@@ -59,6 +63,7 @@ class StepInfo:
     reports: dict[str, SafetyReport]
     policy_seconds: float
     tick_seconds: float = 0.0
+    chunk: ChunkTickInfo | None = None  # asynchronous inference: the chunk schedule in this tick
 
 
 @dataclass
@@ -72,6 +77,8 @@ class LoopResult:
         error: the exception that ended the run, if any.
         overruns: ticks that took longer than the period.
         modified_commands: commands the safety filter changed.
+        chunks: chunks that arrived (asynchronous inference).
+        starved_ticks: ticks that waited for a prediction (asynchronous inference; the first one always does).
     """
 
     steps: int = 0
@@ -80,6 +87,8 @@ class LoopResult:
     overruns: int = 0
     modified_commands: int = 0
     tick_seconds: list[float] = field(default_factory=list)
+    chunks: int = 0
+    starved_ticks: int = 0
 
 
 class ControlLoop:
@@ -101,6 +110,9 @@ class ControlLoop:
         should_stop: polled before every tick; true ends the run.
         clock: monotonic clock in seconds (the cameras' timestamps must use the same clock).
         sleep: sleep function.
+        inference: synchronous (default) or asynchronous chunk inference and its blending
+            (:class:`~raven.real.async_inference.InferenceSettings`); the asynchronous mode needs the policy's
+            ``observe`` / ``history_batch`` / ``predict_chunk``.
     """
 
     def __init__(
@@ -118,6 +130,7 @@ class ControlLoop:
         should_stop: Callable[[], bool] | None = None,
         clock: Callable[[], float] = time.monotonic,
         sleep: Callable[[float], None] = time.sleep,
+        inference: InferenceSettings | None = None,
     ) -> None:
         if isinstance(arms, Mapping):
             self.arms = dict(arms)
@@ -153,6 +166,10 @@ class ControlLoop:
         self.max_steps, self.dry_run = max_steps, bool(dry_run)
         self.on_step, self.should_stop = on_step, should_stop
         self.clock, self.sleep = clock, sleep
+        self.inference = inference or InferenceSettings()
+        own_steps = int(n_action_steps if n_action_steps is not None else (own or 8))
+        self.actions = make_action_source(policy, self.inference, period=self.period, n_action_steps=own_steps,
+                                          clock=clock)
 
     # ------------------------------------------------------------------------------------------------- one tick
 
@@ -169,7 +186,7 @@ class ControlLoop:
         """One tick: observe, run the policy, filter and send the commands."""
         obs, states = self.observe()
         t0 = self.clock()
-        action = self.policy.select_action(obs)
+        action, chunk = self.actions.next_action(obs, index)
         policy_seconds = self.clock() - t0
         if not isinstance(action, Mapping):
             raise SafetyViolation(f"the policy returned {type(action).__name__}, expected a dict per robot")
@@ -188,7 +205,7 @@ class ControlLoop:
             for name, arm in self.arms.items():
                 arm.command(commands[name])
         return StepInfo(index=index, time=t0, obs=obs, action=dict(action), commands=commands, reports=reports,
-                        policy_seconds=policy_seconds)
+                        policy_seconds=policy_seconds, chunk=chunk)
 
     # ------------------------------------------------------------------------------------------------- the loop
 
@@ -208,7 +225,7 @@ class ControlLoop:
                 were stopped.
         """
         result = LoopResult()
-        self.policy.reset()
+        self.actions.reset()
         next_tick = self.clock()
         try:
             while self.max_steps is None or result.steps < self.max_steps:
@@ -219,6 +236,9 @@ class ControlLoop:
                 info = self.step(result.steps)
                 result.steps += 1
                 result.modified_commands += sum(r.modified for r in info.reports.values())
+                if info.chunk is not None:
+                    result.chunks += info.chunk.new_chunk
+                    result.starved_ticks += info.chunk.starved
                 info.tick_seconds = self.clock() - start
                 result.tick_seconds.append(info.tick_seconds)
                 if self.on_step is not None:
@@ -243,4 +263,5 @@ class ControlLoop:
             raise
         finally:
             self.stop_arms()
+            self.actions.close()
         return result
