@@ -1,4 +1,5 @@
-"""Run a trained RAVEN policy on an arm (real, or the robosuite stand-in).
+"""Run a trained policy (RAVEN or any registered one: the checkpoint names it) on an arm (real, or the robosuite
+stand-in).
 
 Usage::
 
@@ -37,6 +38,7 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--dry-run", action="store_true", help="run everything but never command the arm")
     p.add_argument("--device", default=None, help="torch device of the policy (default: the config's)")
     p.add_argument("--no-home", action="store_true", help="do not move to robot.home before starting")
+    p.add_argument("--policy", default=None, help="the policy the checkpoint must hold (default: whichever it holds)")
     p.add_argument("-v", "--verbose", action="store_true", help="log every step")
     return p.parse_args(argv)
 
@@ -71,10 +73,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
-    from raven.checkpoint import load_policy
+    from raven.checkpoint import check_checkpoint_policy, load_policy
     from raven.real.control_loop import ControlLoop
     from raven.real.factory import build_hardware, build_safety, move_home
 
+    check_checkpoint_policy(args.checkpoint, args.policy)
     config = load_config(args.config)
     policy = load_policy(args.checkpoint, device=args.device or config.device, n_action_steps=config.n_action_steps)
 

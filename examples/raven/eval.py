@@ -1,4 +1,4 @@
-"""Closed-loop evaluation of a trained policy (RAVEN or the Diffusion Policy baseline) in robosuite.
+"""Closed-loop evaluation of a trained policy (RAVEN or any registered one: the checkpoint names it) in robosuite.
 
     python examples/raven/eval.py --checkpoint runs/lift/checkpoints --task Lift --episodes 50
 
@@ -42,8 +42,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalSettings, Path]:
     p.add_argument("--videos", type=int, default=3, help="record this many of the first episodes")
     p.add_argument("--out", default=None, help="output directory (default: <checkpoint>/eval_<task>)")
     p.add_argument("--device", default="cpu")
+    p.add_argument("--policy", default=None, help="the policy the checkpoint must hold (default: whichever it holds)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
+    from raven.checkpoint import check_checkpoint_policy
+
+    check_checkpoint_policy(a.checkpoint, a.policy)
     out = Path(a.out) if a.out else Path(a.checkpoint) / f"eval_{a.task}{'_viewpoint' if a.viewpoint else ''}{'_worldframe' if a.world_frame else ''}"
     settings = EvalSettings(
         checkpoint=a.checkpoint,

@@ -1,11 +1,13 @@
-"""RAVEN vs the Diffusion Policy baseline: nominal, viewpoint-perturbed and world-frame-changed evaluations.
+"""RAVEN vs the baselines (any registered policies, ``--policies``): nominal, viewpoint-perturbed and
+world-frame-changed evaluations.
 
     python examples/raven/experiment.py                      # the cpu-small grid (a 2-core CPU, see below)
     python examples/raven/experiment.py --preset paper --train-steps 50000 --demos 10 50 100 \\
         --tasks Stack PickPlaceCan NutAssemblySquare TwoArmLift --eval-episodes 50 --jobs 1   # a GPU machine
 
 For every task it collects scripted demonstrations (nominal cameras, and with the agent-view camera orbited at
-every reset), trains RAVEN and the baseline on the first N demonstrations with the same budget, and evaluates
+every reset), trains every policy of ``--policies`` (default: RAVEN and Diffusion Policy) on the first N
+demonstrations with the same budget, and evaluates
 
 - ``nominal``:     nominal data, nominal evaluation;
 - ``viewpoint``:   viewpoint-perturbed data and evaluation (the paper's Table 3), at ``--viewpoint-demos`` on
@@ -343,7 +345,10 @@ def main(argv: list[str] | None = None) -> None:
                    help="demonstration counts of the viewpoint condition (default: the largest of --demos)")
     p.add_argument("--viewpoint-tasks", nargs="*", default=None,
                    help="tasks of the viewpoint condition (default: the first of --tasks for cpu-small, else all)")
-    p.add_argument("--policies", nargs="+", default=["raven", "diffpo"], choices=["raven", "diffpo"])
+    from raven.policies import available_policies
+
+    p.add_argument("--policies", nargs="+", default=["raven", "diffpo"], choices=available_policies(),
+                   help="registered policies to compare, each trained with the same steps (and batch size when given)")
     p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
     p.add_argument("--train-steps", type=int, default=None, help="training steps per run (default: 600 for cpu-small, else the preset's)")
     p.add_argument("--batch-size", type=int, default=None, help="training batch size (default: 16 for cpu-small, else the preset's)")

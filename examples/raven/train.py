@@ -1,5 +1,5 @@
-"""Train a RAVEN policy (or, with ``--policy diffpo``, the Diffusion Policy baseline) on a dataset in the RAVEN
-episode format.
+"""Train a policy on a dataset in the RAVEN episode format: RAVEN, or any policy registered in
+:mod:`raven.policies` (``--policy diffpo``, ``bc``, ``raven-abs``, ...).
 
 Usage::
 
@@ -7,8 +7,9 @@ Usage::
     python examples/raven/train.py --dataset data/lift --preset paper --train.steps 100000 model.num_heads=8
     torchrun --nproc_per_node 2 examples/raven/train.py --dataset data/lift --preset paper   # DDP
 
-Overrides are ``--section.field value`` or ``section.field=value`` for any field of
-:mod:`raven.config` (sections ``model``, ``flow``, ``data``, ``train``, ``diffpo``). The run goes to
+Overrides are ``--section.field value`` or ``section.field=value`` for any field of the policy's
+sections (shared: ``model``, ``data``, ``train``; its own: ``flow`` for RAVEN, ``diffpo``, ``bc``, ...);
+``train.py --policy NAME --help`` lists them all with their defaults. The run goes to
 ``runs/<train.run_name>/`` (default ``<preset>-<dataset name>``): ``config.json``, ``metrics.csv``,
 ``loss.png`` and ``checkpoints/step_XXXXXXXX/`` (``model.safetensors`` + ``config.json`` for
 deployment, plus the training state). Running the same command again resumes from the newest
@@ -32,23 +33,36 @@ from raven.training import train  # noqa: E402
 
 
 def main(argv: list[str] | None = None) -> Path:
-    parser = argparse.ArgumentParser(
-        description="Train a RAVEN policy.",
-        epilog="Other arguments are config overrides: --section.field value or section.field=value.",
-    )
-    parser.add_argument("--dataset", required=True, help="dataset directory (RAVEN episode format)")
-    parser.add_argument("--preset", default="cpu-small", choices=["cpu-small", "paper"])
-    parser.add_argument("--policy", default="raven", choices=["raven", "diffpo"],
-                        help="raven, or the Diffusion Policy baseline (same data, loop, checkpoints and eval)")
-    args, overrides = parser.parse_known_args(argv)
+    from raven.policies import available_policies, get_policy
 
-    # 1. configuration: a preset, the dataset, then the command-line overrides
-    cfg = preset(args.preset)
-    cfg.policy = args.policy
+    parser = argparse.ArgumentParser(
+        description="Train a policy (RAVEN or any registered in raven.policies) on a dataset.",
+        epilog="Other arguments are config overrides: --section.field value or section.field=value; "
+               "--policy NAME --help lists every field of that policy with its default.",
+        add_help=False,
+    )
+    parser.add_argument("-h", "--help", action="store_true", help="show this help (with every config field) and exit")
+    parser.add_argument("--dataset", help="dataset directory (RAVEN episode format); required")
+    parser.add_argument("--preset", default="cpu-small", choices=["cpu-small", "paper"])
+    parser.add_argument("--policy", default="raven", choices=available_policies(),
+                        help="the policy to train (same data, loop, checkpoints and eval for every one)")
+    args, overrides = parser.parse_known_args(argv)
+    if args.help:
+        from raven.policies.help import config_help
+
+        print(parser.format_help())
+        print(f"Config fields of --policy {args.policy} (defaults of --preset {args.preset}):\n")
+        print("\n".join(line.rstrip() for line in config_help(args.policy, args.preset).splitlines()))
+        raise SystemExit(0)
+    if not args.dataset:
+        parser.error("the following arguments are required: --dataset")
+
+    # 1. configuration: a preset (with the policy's own adjustments), the dataset, then the overrides
+    cfg = preset(args.preset, policy=args.policy)
     cfg.data.dataset = args.dataset
     apply_overrides(cfg, overrides)
     if not cfg.train.run_name:
-        prefix = "" if cfg.policy == "raven" else f"{cfg.policy}-"
+        prefix = "" if cfg.policy == "raven" else f"{get_policy(cfg.policy).name}-"
         cfg.train.run_name = f"{prefix}{cfg.preset}-{Path(args.dataset).resolve().name}"
 
     # 2. train (resumes from runs/<name>/checkpoints when present); see raven/training.py

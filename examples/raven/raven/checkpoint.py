@@ -38,6 +38,8 @@ __all__ = [
     "save_model",
     "load_model",
     "load_policy",
+    "checkpoint_policy",
+    "check_checkpoint_policy",
 ]
 
 MODEL_FILE = "model.safetensors"
@@ -145,6 +147,27 @@ def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", d
     if dtype is not None:
         model = model.to(dtype)
     return model.to(device).eval(), config
+
+
+def checkpoint_policy(path: str | os.PathLike) -> str:
+    """The policy name a checkpoint (or the newest checkpoint of a run) was trained with (``"raven"`` for a
+    config written before there was a choice)."""
+    ckpt = latest_checkpoint(path)
+    if ckpt is None:
+        raise ValueError(f"path: no checkpoint ({MODEL_FILE} + {CONFIG_FILE}) under {os.fspath(path)!r}")
+    return str(json.loads((ckpt / CONFIG_FILE).read_text()).get("policy", "raven"))
+
+
+def check_checkpoint_policy(path: str | os.PathLike, policy: str | None) -> None:
+    """Raise ``ValueError`` unless the checkpoint under ``path`` was trained with ``policy`` (``None``: any)."""
+    if policy is None:
+        return
+    from raven.policies import get_policy
+
+    expected = get_policy(policy).name
+    found = checkpoint_policy(path)
+    if found != expected:
+        raise ValueError(f"--policy: expected a checkpoint of {expected!r}, but {os.fspath(path)!r} holds one of {found!r}")
 
 
 def load_policy(path: str | os.PathLike, *, device: str | torch.device = "cpu", **policy_kwargs):

@@ -47,39 +47,38 @@ class ModelConfig:
     """Network architecture. The ``cameras``/``robots`` fields describe the data and are filled
     from the dataset by ``train.py``."""
 
-    backbone_widths: tuple[int, ...] = (64, 128, 256, 512)
-    backbone_blocks: tuple[int, ...] = (2, 2, 2, 2)
+    backbone_widths: tuple[int, ...] = (64, 128, 256, 512)  # ResNet stage widths (ResNet-18: 64,128,256,512)
+    backbone_blocks: tuple[int, ...] = (2, 2, 2, 2)  # residual blocks per ResNet stage
     pretrained_backbone: str | None = None  # path to torchvision-format weights, or "torchvision"
-    feature_type: str = "64s+64v+64p"
-    num_heads: int = 8
-    encoder_blocks: int = 2
-    decoder_blocks: int = 4
+    feature_type: str = "64s+64v+64p"  # RAVEN: token features (scalars s, vectors v, points p per token)
+    num_heads: int = 8  # RAVEN: attention heads
+    encoder_blocks: int = 2  # RAVEN: GTA transformer blocks over the scene tokens
+    decoder_blocks: int = 4  # RAVEN: action decoder blocks
     ffn_multiplier: int = 4  # feed-forward hidden width = ffn_multiplier * feature dim
-    dropout: float = 0.0
-    n_obs_steps: int = 2
-    horizon: int = 16
-    n_action_steps: int = 8
-    crop_size: int = 76
-    time_embedding_dim: int = 64
-    time_embedding_scale: float = 20.0
-    # data description (from the dataset)
-    cameras: tuple[str, ...] = ()
-    camera_models: tuple[str, ...] = ()
-    robots: tuple[str, ...] = ()
-    gripper_dims: tuple[int, ...] = ()
+    dropout: float = 0.0  # dropout in the transformer blocks
+    n_obs_steps: int = 2  # observation steps in the history (To: t-1, t)
+    horizon: int = 16  # predicted action steps per chunk (Ta)
+    n_action_steps: int = 8  # of the predicted steps, executed before predicting again
+    crop_size: int = 76  # square crop of every frame (random at training, centre at evaluation); intrinsics follow
+    time_embedding_dim: int = 64  # RAVEN: width of the flow-time embedding
+    time_embedding_scale: float = 20.0  # RAVEN: flow time scaled by this before its sinusoidal embedding
+    cameras: tuple[str, ...] = ()  # data description, filled from the dataset: camera names
+    camera_models: tuple[str, ...] = ()  # data description: camera model per camera (pinhole | fisheye)
+    robots: tuple[str, ...] = ()  # data description: arm names
+    gripper_dims: tuple[int, ...] = ()  # data description: gripper state size per arm
 
 
 @dataclass
 class FlowConfig:
     """Flow matching (appendix C / PointFlowMatch)."""
 
-    num_steps: int = 10
-    schedule: str = "exp"
-    exp_scale: float = 4.0
-    noise_scale: float = 1.0
-    translation_weight: float = 10.0
-    rotation_weight: float = 10.0
-    gripper_weight: float = 1.0
+    num_steps: int = 10  # integration steps at inference
+    schedule: str = "exp"  # integration step schedule: exp | uniform
+    exp_scale: float = 4.0  # scale of the exponential step schedule
+    noise_scale: float = 1.0  # standard deviation of the initial noise
+    translation_weight: float = 10.0  # loss weight of the translation part
+    rotation_weight: float = 10.0  # loss weight of the 6D rotation part
+    gripper_weight: float = 1.0  # loss weight of the gripper part
     mask_padded_actions: bool = False  # Diffusion Policy trains on the repeated border actions too
 
 
@@ -87,9 +86,9 @@ class FlowConfig:
 class DataConfig:
     """Where the demonstrations are and how they are sampled."""
 
-    dataset: str = ""
-    val_fraction: float = 0.1
-    num_workers: int = 0
+    dataset: str = ""  # dataset directory (RAVEN episode format); train.py's --dataset
+    val_fraction: float = 0.1  # fraction of the episodes held out for validation
+    num_workers: int = 0  # DataLoader worker processes
     max_episodes: int = 0  # 0 = all
     resize: int = 0  # > 0: resize frames to resize x resize before cropping (intrinsics follow)
     stats_samples: int = 4096  # samples used to estimate the normalization statistics
@@ -99,28 +98,28 @@ class DataConfig:
 class TrainConfig:
     """Optimisation, EMA, logging and checkpoints."""
 
-    steps: int = 50_000
-    batch_size: int = 64
-    lr: float = 1e-4
-    betas: tuple[float, ...] = (0.95, 0.999)
-    weight_decay: float = 1e-6
-    warmup_steps: int = 500
+    steps: int = 50_000  # optimisation steps
+    batch_size: int = 64  # global batch size (split over DDP ranks)
+    lr: float = 1e-4  # AdamW learning rate (peak, after the warm-up)
+    betas: tuple[float, ...] = (0.95, 0.999)  # AdamW betas
+    weight_decay: float = 1e-6  # AdamW weight decay
+    warmup_steps: int = 500  # linear warm-up steps before the cosine decay
     grad_clip: float = 0.0  # 0 = off
-    ema: bool = True
-    ema_power: float = 0.75
-    ema_max_decay: float = 0.9999
+    ema: bool = True  # keep an exponential moving average of the weights (deployed when on)
+    ema_power: float = 0.75  # EMA power schedule exponent
+    ema_max_decay: float = 0.9999  # EMA decay cap
     ema_decay: float = 0.0  # > 0: a fixed decay instead of the power schedule
-    log_every: int = 50
-    val_every: int = 1000
-    val_batches: int = 8
-    checkpoint_every: int = 5000
-    keep_checkpoints: int = 3
-    seed: int = 0
+    log_every: int = 50  # steps between metrics.csv rows
+    val_every: int = 1000  # steps between validations
+    val_batches: int = 8  # validation batches per validation
+    checkpoint_every: int = 5000  # steps between checkpoints
+    keep_checkpoints: int = 3  # newest checkpoints kept (0 = all)
+    seed: int = 0  # seed of the run (data order, initialisation, augmentation)
     device: str = "auto"  # auto | cpu | cuda | cuda:N
-    run_name: str = ""
-    runs_dir: str = "runs"
-    resume: bool = True
-    progress: bool = True
+    run_name: str = ""  # run directory name under runs_dir (default: [policy-]preset-dataset)
+    runs_dir: str = "runs"  # where run directories go
+    resume: bool = True  # resume from the newest checkpoint of the run directory
+    progress: bool = True  # show a progress bar
     threads: int = 0  # torch.set_num_threads on CPU; 0 = leave as is
 
 
@@ -128,15 +127,15 @@ class TrainConfig:
 class DiffPoConfig:
     """The Diffusion Policy baseline (``policy = "diffpo"``, :mod:`raven.baseline.diffpo`): its image-policy defaults."""
 
-    down_dims: tuple[int, ...] = (512, 1024, 2048)
-    kernel_size: int = 5
-    n_groups: int = 8
-    diffusion_step_embed_dim: int = 128
-    cond_predict_scale: bool = True
-    num_train_timesteps: int = 100
-    num_inference_steps: int = 100
-    beta_schedule: str = "squaredcos_cap_v2"
-    prediction_type: str = "epsilon"
+    down_dims: tuple[int, ...] = (512, 1024, 2048)  # U-Net channel widths per level
+    kernel_size: int = 5  # U-Net temporal convolution kernel
+    n_groups: int = 8  # U-Net GroupNorm groups
+    diffusion_step_embed_dim: int = 128  # width of the diffusion-step embedding
+    cond_predict_scale: bool = True  # FiLM predicts a scale and a bias (else a bias only)
+    num_train_timesteps: int = 100  # DDPM training timesteps
+    num_inference_steps: int = 100  # DDPM denoising steps at inference
+    beta_schedule: str = "squaredcos_cap_v2"  # DDPM noise schedule (diffusers name)
+    prediction_type: str = "epsilon"  # what the U-Net predicts: epsilon | sample
     share_backbone: bool = False  # Diffusion Policy: one ResNet per camera
 
 
@@ -365,13 +364,28 @@ def parse_overrides(args: Sequence[str]) -> list[tuple[str, str]]:
             out.append((k, v))
             i += 1
         elif arg.startswith("--"):
-            if i + 1 >= len(args):
+            # one value, or several (a list the way --help spells it: --model.backbone_widths 16 32 64 64)
+            values = []
+            while i + 1 + len(values) < len(args):
+                nxt = args[i + 1 + len(values)]
+                if (nxt.startswith("--") and not _is_number(nxt)) or "=" in nxt or (values and "." in nxt and not _is_number(nxt)):
+                    break
+                values.append(nxt)
+            if not values:
                 raise ValueError(f"args: override {arg!r} has no value")
-            out.append((key, args[i + 1]))
-            i += 2
+            out.append((key, values[0] if len(values) == 1 else ",".join(values)))
+            i += 1 + len(values)
         else:
             raise ValueError(f"args: expected '--section.field value' or 'section.field=value', got {arg!r}")
     return out
+
+
+def _is_number(text: str) -> bool:
+    try:
+        float(text)
+    except ValueError:
+        return False
+    return True
 
 
 def apply_overrides(cfg: Config, overrides: Sequence[str] | Sequence[tuple[str, str]]) -> Config:

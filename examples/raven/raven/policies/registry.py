@@ -9,6 +9,7 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import pkgutil
+import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
@@ -73,6 +74,7 @@ class PolicySpec:
 
 _REGISTRY: dict[str, PolicySpec] = {}
 _DISCOVERED = False
+_BROKEN: dict[str, str] = {}  # policy package (as a name) -> why it failed to import
 
 
 def register_policy(
@@ -144,7 +146,11 @@ def _discover() -> None:
 
     for info in pkgutil.iter_modules(pkg.__path__):
         if info.ispkg:
-            importlib.import_module(f"raven.policies.{info.name}")
+            try:
+                importlib.import_module(f"raven.policies.{info.name}")
+            except Exception as exc:  # one broken package must not hide the others; naming it raises
+                _BROKEN[info.name.replace("_", "-")] = f"{type(exc).__name__}: {exc}"
+                warnings.warn(f"raven.policies.{info.name} failed to import ({type(exc).__name__}: {exc})", stacklevel=2)
 
 
 def available_policies() -> tuple[str, ...]:
@@ -157,6 +163,8 @@ def get_policy(name: str) -> PolicySpec:
     """The :class:`PolicySpec` of ``name``; an unknown name raises ``ValueError`` listing the known ones."""
     if name not in _REGISTRY:
         _discover()
+    if name not in _REGISTRY and name in _BROKEN:
+        raise ValueError(f"policy: the package of policy {name!r} failed to import: {_BROKEN[name]}")
     if name not in _REGISTRY:
         raise ValueError(f"policy: unknown policy {name!r}; known policies: {', '.join(available_policies())}")
     return _REGISTRY[name]
