@@ -1,7 +1,8 @@
 """The policy registry: one entry per policy name, each naming its configuration dataclass and its network.
 
-A policy package (``raven/policies/<name>/__init__.py``) calls :func:`register_policy` when it is imported;
-:func:`get_policy` imports the built-in packages on first use, so the scripts only ever see names.
+A policy package (``raven/policies/<pkg>/__init__.py``, ``<pkg>`` the name with ``-`` replaced by ``_``) calls
+:func:`register_policy` when it is imported; :func:`get_policy` imports only the package asked for, on first use,
+so the scripts only ever see names and one policy's dependencies never load for another.
 """
 
 from __future__ import annotations
@@ -9,7 +10,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import pkgutil
-import warnings
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable, Mapping
 
@@ -73,8 +73,6 @@ class PolicySpec:
 
 
 _REGISTRY: dict[str, PolicySpec] = {}
-_DISCOVERED = False
-_BROKEN: dict[str, str] = {}  # policy package (as a name) -> why it failed to import
 
 
 def register_policy(
@@ -136,43 +134,50 @@ def register_policy(
     return spec
 
 
-def _discover() -> None:
-    """Import every package under :mod:`raven.policies` once (each registers itself)."""
-    global _DISCOVERED
-    if _DISCOVERED:
-        return
-    _DISCOVERED = True
+def _packages() -> dict[str, str]:
+    """The policy packages under :mod:`raven.policies`, by policy name (``raven_abs`` -> ``raven-abs``), without
+    importing them (a package's heavy dependencies load only when its policy is used)."""
     import raven.policies as pkg
 
-    for info in pkgutil.iter_modules(pkg.__path__):
-        if info.ispkg:
-            try:
-                importlib.import_module(f"raven.policies.{info.name}")
-            except Exception as exc:  # one broken package must not hide the others; naming it raises
-                _BROKEN[info.name.replace("_", "-")] = f"{type(exc).__name__}: {exc}"
-                warnings.warn(f"raven.policies.{info.name} failed to import ({type(exc).__name__}: {exc})", stacklevel=2)
+    return {info.name.replace("_", "-"): info.name for info in pkgutil.iter_modules(pkg.__path__) if info.ispkg}
+
+
+def _import_package(name: str) -> None:
+    """Import the package of policy ``name`` (it registers itself); a failure raises naming the package."""
+    module = _packages().get(name)
+    if module is None:
+        return
+    try:
+        importlib.import_module(f"raven.policies.{module}")
+    except Exception as exc:
+        raise ValueError(f"policy: the package of policy {name!r} (raven.policies.{module}) failed to import: "
+                         f"{type(exc).__name__}: {exc}") from exc
 
 
 def available_policies() -> tuple[str, ...]:
-    """The registered policy names, sorted."""
-    _discover()
-    return tuple(sorted(_REGISTRY))
+    """The policy names: every package under :mod:`raven.policies` and whatever else registered, sorted."""
+    return tuple(sorted(set(_REGISTRY) | set(_packages())))
 
 
 def get_policy(name: str) -> PolicySpec:
-    """The :class:`PolicySpec` of ``name``; an unknown name raises ``ValueError`` listing the known ones."""
+    """The :class:`PolicySpec` of ``name`` (importing its package on first use); an unknown name raises
+    ``ValueError`` listing the known ones."""
     if name not in _REGISTRY:
-        _discover()
-    if name not in _REGISTRY and name in _BROKEN:
-        raise ValueError(f"policy: the package of policy {name!r} failed to import: {_BROKEN[name]}")
+        _import_package(name)
     if name not in _REGISTRY:
         raise ValueError(f"policy: unknown policy {name!r}; known policies: {', '.join(available_policies())}")
     return _REGISTRY[name]
 
 
 def section_owner(section: str) -> PolicySpec | None:
-    """The policy whose own section is named ``section`` (``None`` if none is)."""
-    _discover()
+    """The policy whose own section is named ``section`` (``None`` if none is). A package's section is by default
+    its package name, so only that package is imported to find out."""
+    for spec in _REGISTRY.values():
+        if spec.section == section:
+            return spec
+    name = section.replace("_", "-")
+    if name in _packages():
+        _import_package(name)
     for spec in _REGISTRY.values():
         if spec.section == section:
             return spec
