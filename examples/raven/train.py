@@ -46,6 +46,11 @@ def main(argv: list[str] | None = None) -> Path:
     parser.add_argument("--preset", default="cpu-small", choices=["cpu-small", "paper"])
     parser.add_argument("--policy", default="raven", choices=available_policies(),
                         help="the policy to train (same data, loop, checkpoints and eval for every one)")
+    runs = parser.add_mutually_exclusive_group()
+    runs.add_argument("--resume", dest="run_mode", action="store_const", const="resume", default="auto",
+                      help="resume the run even if its dataset or config changed (default: refuse a changed run)")
+    runs.add_argument("--new-run", dest="run_mode", action="store_const", const="new",
+                      help="start a new run beside an existing one of the same name (<name>-2, ...)")
     args, overrides = parser.parse_known_args(argv)
     if args.help:
         from raven.policies.help import config_help
@@ -66,7 +71,7 @@ def main(argv: list[str] | None = None) -> Path:
         cfg.train.run_name = f"{prefix}{cfg.preset}-{Path(args.dataset).resolve().name}"
 
     # 2. train (resumes from runs/<name>/checkpoints when present); see raven/training.py
-    run_dir = train(cfg)
+    run_dir = train(cfg, run_mode=args.run_mode)
     print(f"run directory: {run_dir}")
     return run_dir
 

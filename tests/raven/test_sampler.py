@@ -71,7 +71,9 @@ def test_sample_contract(dataset_root):
     assert sd.camera_models == {"front": "pinhole", "wrist": "pinhole"}
     assert sd.image_sizes == {"front": (28, 30), "wrist": (28, 30)} and sd.gripper_dims == {"robot0": 2}
     s = sd[5]
-    assert set(s) == {"obs", "action", "action_is_pad"}
+    assert set(s) == {"obs", "action", "action_is_pad", "episode", "t"}
+    j, t = sd.locate(5)  # the sample names its episode (in the dataset) and step: a bad batch can be reported
+    assert int(s["episode"]) == j and int(s["t"]) == t
     assert set(s["obs"]) == {"cameras", "robots"}
     expect_cam = {"rgb": ((2, 3, 28, 30), torch.uint8), "intrinsics": ((2, 3, 3), torch.float32),
                   "extrinsics": ((2, 4, 4), torch.float32), "distortion": ((2, 4), torch.float32)}

@@ -33,7 +33,7 @@ from torch import Tensor, nn
 from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 
 from raven.atomic import atomic_write_bytes
-from raven.checkpoint import latest_checkpoint, list_checkpoints, save_model, write_checkpoint_dir
+from raven.checkpoint import list_checkpoints, save_model, write_checkpoint_dir
 from raven.config import Config
 
 __all__ = [
@@ -370,16 +370,22 @@ def _evaluate(model: nn.Module, loader: DataLoader, device: torch.device, batche
     return {k: v / max(1, n) for k, v in totals.items()}
 
 
-def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | None = None) -> Path:
+def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | None = None, run_mode: str = "auto") -> Path:
     """Run (or resume) a training job; returns the run directory ``runs/<name>``.
 
     Args:
         cfg: the configuration (``cfg.data.dataset`` is read unless datasets are given).
         train_set, val_set: datasets to use instead of ``cfg.data.dataset`` (tests).
+        run_mode: ``"auto"`` (resume an unchanged run, refuse a changed dataset or config), ``"resume"``
+            (resume even so) or ``"new"`` (a new run directory beside an existing one): :mod:`raven.run_identity`.
     """
     from raven.policies import build_model, fit_statistics
+    from raven.run_identity import check_train_config, dataset_fingerprint, decide_run, load_newest_intact
+    from raven.run_identity import mark_finished, write_run_record
+    from raven.train_guard import NonFiniteGuard
 
     tc = cfg.train
+    check_train_config(tc)
     info, device = _setup_distributed(tc.device)
     if tc.threads > 0:
         torch.set_num_threads(tc.threads)
@@ -397,7 +403,19 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
             f"train.resume: false, but {run_dir} already holds checkpoints; give another train.run_name "
             f"(or delete that directory) to start over"
         )
-    resume_from = latest_checkpoint(ckpt_root) if tc.resume and ckpt_root.is_dir() else None
+    ckpts = list_checkpoints(ckpt_root) if tc.resume else []
+    ds_root = getattr(getattr(train_set, "episodes_dataset", None), "root", None)
+    fingerprint = dataset_fingerprint(ds_root)
+    decision = decide_run(run_dir, cfg.to_dict(), fingerprint, steps=tc.steps, mode=run_mode,
+                          checkpoint_step=int(ckpts[-1].name.split("_")[1]) if ckpts else None)
+    if info.is_main:
+        print(decision.message)
+    if decision.action == "finished":
+        return run_dir
+    if decision.run_dir != run_dir:  # --new-run beside an existing run
+        run_dir, ckpts = decision.run_dir, []
+        ckpt_root = run_dir / "checkpoints"
+    resume_from = ckpts[-1] if ckpts else None
 
     model = build_model(cfg).to(device)
     if resume_from is None:
@@ -410,8 +428,10 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     if resume_from is not None:
         from safetensors.torch import load_file
 
-        model.load_state_dict(load_file(str(resume_from / TRAIN_WEIGHTS_FILE), device=str(device)))
-        state = torch.load(resume_from / TRAINING_STATE_FILE, map_location=device, weights_only=False)
+        resume_from, (weights, state) = load_newest_intact(ckpts, lambda c: (
+            load_file(str(c / TRAIN_WEIGHTS_FILE), device=str(device)),
+            torch.load(c / TRAINING_STATE_FILE, map_location=device, weights_only=False)))
+        model.load_state_dict(weights)
         optimizer.load_state_dict(state["optimizer"])
         scheduler.load_state_dict(state["scheduler"])
         if ema is not None and state.get("ema") is not None:
@@ -445,10 +465,15 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         for stale in ckpt_root.glob(".step_*") if ckpt_root.is_dir() else []:  # left by a killed run
             shutil.rmtree(stale, ignore_errors=True)
         atomic_write_bytes(run_dir / "config.json", cfg.to_json().encode())
+        write_run_record(run_dir, cfg.to_dict(), fingerprint, step=step, status="running")
         if log is not None:
             log.truncate_after(step)
 
+    guard = NonFiniteGuard(device, {i: p.name for i, p in enumerate(getattr(train_set, "episodes_dataset", None).episode_files)}
+                           if hasattr(train_set, "episodes_dataset") else None)
+
     def save(at_step: int) -> None:
+        guard.check()  # never a checkpoint of a model trained on a non-finite loss
         if not info.is_main:
             return
         deploy = ema.averaged if ema is not None else model
@@ -487,6 +512,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         loader = DataLoader(train_set, sampler=sampler, generator=loader_gen, **loader_kwargs)
         for batch in loader:
             losses = net(move_to(batch, device))
+            guard.update(losses["loss"], step + 1, batch)
             optimizer.zero_grad(set_to_none=True)
             losses["loss"].backward()
             if tc.grad_clip > 0:
@@ -527,6 +553,8 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         break
     if progress is not None:
         progress.close()
+    if info.is_main:
+        mark_finished(run_dir, step)
     if info.distributed:
         dist.barrier()
         dist.destroy_process_group()

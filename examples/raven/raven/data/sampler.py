@@ -282,4 +282,6 @@ class SequenceDataset(torch.utils.data.Dataset):
             "obs": {"cameras": cameras, "robots": robots},
             "action": actions,
             "action_is_pad": torch.from_numpy(is_pad),
+            "episode": torch.tensor(ep, dtype=torch.long),  # the dataset's episode number (names a bad batch)
+            "t": torch.tensor(t, dtype=torch.long),
         }

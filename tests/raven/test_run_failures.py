@@ -1,0 +1,134 @@
+"""Runs refuse bad input clearly (issue 18, cases 1, 2 and 11): a changed dataset or config is not resumed
+silently, a finished run says so, a non-finite loss stops training naming the step and the episodes, damaged
+checkpoints fall back to the previous one, and step counts that would do nothing are refused."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+
+from raven.checkpoint import list_checkpoints
+from raven.config import apply_overrides, preset
+from raven.data import SequenceDataset
+from raven.errors import NonFiniteLossError, RunMismatchError, UserError
+from raven.run_identity import RUN_FILE, config_fingerprint, dataset_fingerprint, decide_run
+from raven.synthetic import write_synthetic_dataset
+from raven.train_guard import NonFiniteGuard
+from raven.training import train
+
+TINY = [
+    "--model.backbone_widths", "8,8,8,8", "--model.feature_type", "4s+2v+2p", "--model.num_heads", "2",
+    "--model.encoder_blocks", "1", "--model.decoder_blocks", "1", "--model.time_embedding_dim", "8",
+    "--model.crop_size", "28", "--train.threads", "1", "--train.progress", "false", "--train.batch_size", "2",
+    "--data.val_fraction", "0", "--train.warmup_steps", "1",
+]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory) -> Path:
+    return write_synthetic_dataset(tmp_path_factory.mktemp("a") / "reach", episodes=2, steps=8, size=32, seed=3)
+
+
+def tiny(dataset: Path, runs: Path, *extra: str):
+    cfg = preset("cpu-small")
+    cfg.data.dataset = str(dataset)
+    apply_overrides(cfg, TINY + ["--train.runs_dir", str(runs), "--train.run_name", "run", *extra])
+    return cfg
+
+
+@pytest.mark.parametrize("field, value", [("steps", 0), ("steps", -5), ("batch_size", 0), ("checkpoint_every", 0)])
+def test_step_counts_that_would_do_nothing_are_refused(dataset, tmp_path, field, value):
+    cfg = tiny(dataset, tmp_path)
+    setattr(cfg.train, field, value)
+    with pytest.raises(UserError, match=rf"train.{field}: expected a positive integer, got {value}"):
+        train(cfg)
+    assert not (tmp_path / "run").exists()
+
+
+def test_a_run_is_resumed_only_with_its_own_dataset_and_config(dataset, tmp_path, capsys):
+    cfg = tiny(dataset, tmp_path, "--train.steps", "2", "--train.checkpoint_every", "1")
+    run_dir = train(cfg)
+    assert "new run" in capsys.readouterr().out
+    record = json.loads((run_dir / RUN_FILE).read_text())
+    assert record["status"] == "finished" and record["dataset"]["episodes"] == 2
+
+    # the same command again: finished, said so, nothing trained
+    before = sorted(p.name for p in (run_dir / "checkpoints").iterdir())
+    train(tiny(dataset, tmp_path, "--train.steps", "2"))
+    assert "is finished (2 of 2 steps)" in capsys.readouterr().out
+    assert sorted(p.name for p in (run_dir / "checkpoints").iterdir()) == before
+
+    # another dataset under the same folder name elsewhere: refused, naming the dataset
+    other = write_synthetic_dataset(tmp_path / "elsewhere" / "reach", episodes=3, steps=8, size=32, seed=9)
+    with pytest.raises(RunMismatchError, match="the dataset changed"):
+        train(tiny(other, tmp_path, "--train.steps", "3"))
+    # a changed config: refused, naming the field
+    with pytest.raises(RunMismatchError, match=r"the config changed: train.lr: 0.001 -> 0.01\."):
+        train(tiny(dataset, tmp_path, "--train.steps", "3", "--train.lr", "0.01"))
+    # --new-run: a new directory beside the old one
+    assert train(tiny(other, tmp_path, "--train.steps", "1"), run_mode="new") == tmp_path / "run-2"
+    assert "new run" in capsys.readouterr().out
+
+    # a damaged newest checkpoint: named, and the previous one resumed
+    newest = list_checkpoints(run_dir / "checkpoints")[-1]
+    (newest / "training_state.pt").write_bytes(b"not a pickle")
+    train(tiny(dataset, tmp_path, "--train.steps", "3"))
+    out = capsys.readouterr().out
+    assert f"checkpoint {newest} is damaged" in out and "resuming" in out
+    assert [p.name for p in list_checkpoints(run_dir / "checkpoints")][-1] == "step_00000003"
+
+
+def test_decide_run_without_a_record_resumes_as_before(tmp_path):
+    d = decide_run(tmp_path / "old", {"train": {}}, None, steps=10, checkpoint_step=4)
+    assert d.action == "resume" and "no run.json" in d.message
+    assert decide_run(tmp_path / "none", {}, None, steps=10, checkpoint_step=None).action == "new"
+    with pytest.raises(UserError, match="mode: expected one of"):
+        decide_run(tmp_path, {}, None, steps=1, checkpoint_step=None, mode="sometimes")
+
+
+def test_fingerprints_ignore_what_may_change_between_commands(dataset, tmp_path):
+    a = tiny(dataset, tmp_path).to_dict()
+    b = tiny(dataset, tmp_path, "--train.steps", "99", "--train.log_every", "7").to_dict()
+    c = tiny(dataset, tmp_path, "--train.seed", "1").to_dict()
+    assert config_fingerprint(a) == config_fingerprint(b) != config_fingerprint(c)
+    fp = dataset_fingerprint(dataset)
+    assert fp["episodes"] == 2 and fp == dataset_fingerprint(dataset)
+
+
+class _PoisonedSet(SequenceDataset):
+    """Returns a NaN gripper action for the samples of episode 1 (a value that slipped past every check)."""
+
+    def __getitem__(self, index):
+        item = super().__getitem__(index)
+        if int(item["episode"]) == 1:
+            item["action"]["robot0"]["gripper"][:] = float("nan")
+        return item
+
+
+def test_a_non_finite_loss_stops_training_naming_the_step_and_episodes(dataset, tmp_path):
+    cfg = tiny(dataset, tmp_path, "--train.steps", "4", "--train.checkpoint_every", "1")
+    kw = dict(obs_steps=cfg.model.n_obs_steps, action_steps=cfg.model.horizon, crop=cfg.model.crop_size)
+    poisoned = _PoisonedSet(str(dataset), train=True, **kw)
+    with pytest.raises(NonFiniteLossError, match=r"the loss is not finite at step \d+; .*episode_000001.h5 \(t = "):
+        train(cfg, train_set=poisoned)
+    for ckpt in list_checkpoints(tmp_path / "run" / "checkpoints"):  # what was saved is finite
+        from safetensors.torch import load_file
+
+        assert all(torch.isfinite(v).all() for v in load_file(str(ckpt / "model.safetensors")).values())
+
+
+def test_guard_keeps_the_first_bad_step():
+    guard = NonFiniteGuard(torch.device("cpu"), {0: "a.h5", 1: "b.h5"})
+    batch = {"episode": torch.tensor([0, 0]), "t": torch.tensor([3, 4])}
+    guard.update(torch.tensor(1.0), 1, batch)
+    with pytest.raises(NonFiniteLossError, match=r"at step 2; .* a.h5 \(t = 3, 4\)"):
+        guard.update(torch.tensor(float("inf")), 2, batch)
+    lazy = NonFiniteGuard(torch.device("cpu"), check_every_step=False)  # as on a GPU: the first bad step is kept
+    lazy.update(torch.tensor(float("nan")), 5, {"episode": torch.tensor([1]), "t": torch.tensor([0])})
+    lazy.update(torch.tensor(float("nan")), 6, {"episode": torch.tensor([0]), "t": torch.tensor([2])})
+    with pytest.raises(NonFiniteLossError, match=r"at step 5; .*episodes 1 \(t = 0\)"):
+        lazy.check()
