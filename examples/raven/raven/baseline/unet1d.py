@@ -134,7 +134,8 @@ class ConditionalUnet1D(nn.Module):
         if not torch.is_tensor(timestep):
             timestep = torch.tensor([timestep], device=sample.device)
         timestep = timestep.reshape(-1).expand(sample.shape[0]).to(sample.device)
-        cond = torch.cat([self.step_encoder(timestep), global_cond], dim=-1)
+        embedding = self.step_encoder[0](timestep).to(global_cond.dtype)  # float32 sinusoids; the model may be float64
+        cond = torch.cat([self.step_encoder[1:](embedding), global_cond], dim=-1)
         x = sample.transpose(1, 2)
         skips = []
         for res1, res2, downsample in self.down:
