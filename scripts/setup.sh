@@ -27,7 +27,7 @@ if [[ ! -f $stamp || pyproject.toml -nt $stamp ]]; then
   .venv/bin/python -m pip install -q --upgrade pip
   # The CPU wheel first, so that torch>=2.1 below is already satisfied (no multi-GB CUDA build).
   .venv/bin/python -m pip install -q "torch==${GEOTOK_TORCH_VERSION:-2.13.0}"
-  .venv/bin/python -m pip install -q -e ".[raven,sim,real,viz,test,docs]"
+  .venv/bin/python -m pip install -q -e ".[raven,sim,real,viz,test,docs,deploy]"
   touch "$stamp"
 fi
 echo "[setup] ready: $(.venv/bin/python -c 'import torch, geotok; print("torch", torch.__version__, "geotok", geotok.__version__)')"
