@@ -132,3 +132,19 @@ def test_guard_keeps_the_first_bad_step():
     lazy.update(torch.tensor(float("nan")), 6, {"episode": torch.tensor([0]), "t": torch.tensor([2])})
     with pytest.raises(NonFiniteLossError, match=r"at step 5; .*episodes 1 \(t = 0\)"):
         lazy.check()
+
+
+def test_a_damaged_deployment_checkpoint_is_named(tmp_path):
+    from raven.checkpoint import load_model, save_model
+    from raven.config import preset
+
+    cfg = preset("cpu-small")
+    ckpt = tmp_path / "ckpt"
+    ckpt.mkdir()
+    save_model(ckpt, {"w": torch.zeros(2)}, cfg)
+    (ckpt / "model.safetensors").write_bytes(b"\x00" * 20)
+    with pytest.raises(UserError, match=r"model.safetensors: damaged weights file"):
+        load_model(ckpt)
+    (ckpt / "config.json").write_bytes(b"\xff\xfe garbage")
+    with pytest.raises(UserError, match=r"config.json: damaged or not a RAVEN config"):
+        load_model(ckpt)

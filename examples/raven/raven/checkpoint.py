@@ -28,6 +28,7 @@ from torch import Tensor
 from raven.atomic import atomic_write_bytes
 from raven.atomic import fsync_dir as _fsync_dir
 from raven.config import Config
+from raven.errors import UserError
 
 __all__ = [
     "MODEL_FILE",
@@ -140,10 +141,18 @@ def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", d
     ckpt = latest_checkpoint(path)
     if ckpt is None:
         raise ValueError(f"path: no checkpoint ({MODEL_FILE} + {CONFIG_FILE}) under {os.fspath(path)!r}")
-    config = Config.from_json((ckpt / CONFIG_FILE).read_text())
+    try:
+        config = Config.from_json((ckpt / CONFIG_FILE).read_text(encoding="utf-8"))
+    except (ValueError, TypeError, KeyError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
+        raise UserError(f"{ckpt / CONFIG_FILE}: damaged or not a RAVEN config ({type(exc).__name__}: {exc})") from None
     config.model.pretrained_backbone = None  # the checkpoint has the weights
+    try:
+        weights = load_file(str(ckpt / MODEL_FILE))
+    except Exception as exc:  # safetensors reports a damaged file without its name
+        raise UserError(f"{ckpt / MODEL_FILE}: damaged weights file ({type(exc).__name__}: {exc}); use an earlier "
+                        f"checkpoint of {ckpt.parent}") from None
     model = build_model(config)
-    model.load_state_dict(load_file(str(ckpt / MODEL_FILE)))
+    model.load_state_dict(weights)
     if dtype is not None:
         model = model.to(dtype)
     return model.to(device).eval(), config
