@@ -12,6 +12,12 @@ For each preset (``cpu-small``, ``paper``), one process measures on a synthetic 
   cross-attention key/value cache (``cache_memory=False``: the scene's keys and values are
   projected and folded in every flow step instead of once), printed as the ratio cached / uncached.
 
+- the same chunk with today's (2026-12-17) ``GeometricLayerNorm`` restored in the same process (a copy of its
+  per-group loop is kept below as the baseline), printed as the ratio new / old: the layer now normalizes all its
+  channel groups in one pass;
+- with ``--onnx``, the chunk exported to ONNX (:mod:`raven.export`) and run with onnxruntime (same threads), as
+  the ratio onnx / eager, after checking that both agree within 1e-4.
+
 Then the peak resident memory of a real ``cpu-small`` training run (``examples/raven/train.py`` on a
 synthetic dataset, in a subprocess, ``resource.getrusage(RUSAGE_CHILDREN).ru_maxrss``).
 Targets with ``cpu-small`` on the 2-core CPU: inference < 50 ms per chunk, training peak < 4 GiB.
@@ -34,7 +40,10 @@ import tempfile
 import time
 from pathlib import Path
 
+import contextlib
+
 import torch
+import torch.nn.functional as F
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT / "examples" / "raven"))
@@ -44,6 +53,53 @@ from raven.data import SequenceDataset  # noqa: E402
 from raven.model import RavenModel, fit_normalizer  # noqa: E402
 from raven.synthetic import write_synthetic_dataset  # noqa: E402
 from raven.training import describe_dataset, move_to  # noqa: E402
+
+from geotok.nn import GeometricLayerNorm  # noqa: E402
+
+
+def _legacy_normalize(self, x):
+    """GeometricLayerNorm._normalize as of 2026-12-17 (one pass per channel group): the baseline."""
+    ft = self.feature_type
+    parts = []
+    if ft.scalars:
+        parts.append(F.layer_norm(x[..., : ft.scalars], (ft.scalars,), self.scalar_weight, self.scalar_bias, self.eps))
+    for idx, (start, m, w) in enumerate(self._groups):
+        block = x[..., start : start + m * w].unflatten(-1, (m, w))
+        rms = (block.square().sum(dim=-1).mean(dim=-1, keepdim=True) + self.eps).rsqrt()
+        y = block * rms[..., None]
+        if self.elementwise_affine:
+            y = y * self.gains[idx].to(y.dtype)[:, None]
+        parts.append(y.flatten(-2))
+    if not parts:
+        return x
+    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
+
+
+@contextlib.contextmanager
+def legacy_layer_norm():
+    """Run GeometricLayerNorm as it was on 2026-12-17 inside the block."""
+    new = GeometricLayerNorm._normalize
+    GeometricLayerNorm._normalize = _legacy_normalize
+    try:
+        yield
+    finally:
+        GeometricLayerNorm._normalize = new
+
+
+def interleaved(fns: dict, repeats: int, warmup: int, device: torch.device) -> dict:
+    """Median seconds per call of each function, the calls interleaved (a shared machine's load hits all alike)."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict = {k: [] for k in fns}
+    for _ in range(repeats):
+        for k, fn in fns.items():
+            _sync(device)
+            t = time.perf_counter()
+            fn()
+            _sync(device)
+            times[k].append(time.perf_counter() - t)
+    return {k: statistics.median(v) for k, v in times.items()}
 
 
 def _sync(device: torch.device) -> None:
@@ -67,7 +123,8 @@ def median_time(fn, repeats: int, warmup: int, device: torch.device, cpu_time: b
     return statistics.median(times)
 
 
-def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.device, repeats: int) -> dict:
+def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.device, repeats: int,
+            onnx_dir: str | None = None) -> dict:
     cfg = preset(name)
     describe_dataset(cfg, data)
     torch.manual_seed(0)
@@ -94,13 +151,43 @@ def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.dev
         t_chunk = median_time(lambda: model.sample(obs), repeats, 2, device)
         t_nocache = median_time(lambda: model.sample(obs, cache_memory=False), repeats, 2, device)
         t_backbone = median_time(lambda: model.encoder.backbone(images), repeats, 2, device)
+
+        def legacy_chunk():
+            with legacy_layer_norm():
+                model.sample(obs)
+
+        versus = interleaved({"new": lambda: model.sample(obs), "old": legacy_chunk}, repeats, 2, device)
         cpu_chunk = cpu_nocache = None
         if device.type == "cpu" and torch.get_num_threads() == 1:
             cpu_chunk = median_time(lambda: model.sample(obs), repeats, 0, device, cpu_time=True)
             cpu_nocache = median_time(lambda: model.sample(obs, cache_memory=False), repeats, 0, device, cpu_time=True)
+    onnx = None
+    if onnx_dir is not None and device.type == "cpu":
+        onnx = measure_onnx(model, obs, Path(onnx_dir) / f"{name}.onnx", repeats)
     params = sum(p.numel() for p in model.parameters()) / 1e6
     return {"preset": name, "params": params, "batch": batch_size, "train": t_train, "chunk": t_chunk,
-            "nocache": t_nocache, "backbone": t_backbone, "cpu_chunk": cpu_chunk, "cpu_nocache": cpu_nocache}
+            "nocache": t_nocache, "backbone": t_backbone, "cpu_chunk": cpu_chunk, "cpu_nocache": cpu_nocache,
+            "norm_new": versus["new"], "norm_old": versus["old"], "onnx": onnx}
+
+
+def measure_onnx(model: RavenModel, obs: dict, path: Path, repeats: int) -> dict:
+    """Export the chunk, check it, and time onnxruntime against eager in the same process (interleaved)."""
+    from raven.export import RavenInference, _ort_session, _run, export_onnx, flatten_history, input_names
+
+    history = {"cameras": {c: {k: (v if k == "rgb" else v.double()) for k, v in d.items()} for c, d in obs["cameras"].items()},
+               "robots": {r: {k: v.double() for k, v in d.items()} for r, d in obs["robots"].items()}}
+    t = time.perf_counter()
+    check = export_onnx(model, path, [history])
+    export_s = time.perf_counter() - t
+    session = _ort_session(path, torch.get_num_threads())
+    wrapper = RavenInference(model).eval()
+    flat = flatten_history(history, model.config)
+    noise = torch.randn(model.noise_shape(1), dtype=model.dtype)
+    names = input_names(model.config)
+    with torch.inference_mode():
+        times = interleaved({"eager": lambda: wrapper(*flat, noise), "onnx": lambda: _run(session, names, flat + [noise])},
+                            repeats, 2, torch.device("cpu"))
+    return {"export_s": export_s, "max_abs_diff": check["max_abs_diff"], **times}
 
 
 def training_peak_memory(dataset: Path, steps: int, threads: int) -> float:
@@ -123,6 +210,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--repeats", type=int, default=10)
     p.add_argument("--memory-steps", type=int, default=30)
     p.add_argument("--skip-memory", action="store_true")
+    p.add_argument("--onnx", action="store_true", help="also export each preset to ONNX and time onnxruntime (CPU)")
+    p.add_argument("--presets", default="cpu-small,paper", help="comma-separated presets to measure")
     a = p.parse_args(argv)
     device = torch.device(a.device)
     if a.threads:
@@ -132,8 +221,9 @@ def main(argv: list[str] | None = None) -> None:
     with tempfile.TemporaryDirectory() as tmp:
         dataset = write_synthetic_dataset(Path(tmp) / "reach", episodes=4, steps=30, seed=0)  # 84 x 84 frames
         data = SequenceDataset(dataset, crop=76, train=False)
-        rows = [measure("cpu-small", data, preset("cpu-small").train.batch_size, device, a.repeats),
-                measure("paper", data, paper_batch, device, a.repeats)]
+        onnx_dir = tmp if a.onnx else None
+        rows = [measure(n, data, paper_batch if n == "paper" else preset(n).train.batch_size, device, a.repeats, onnx_dir)
+                for n in a.presets.split(",")]
         peak = None if a.skip_memory else training_peak_memory(dataset, a.memory_steps, a.threads or torch.get_num_threads())
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
@@ -145,6 +235,17 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{r['preset']:10} {r['params']:10.2f} {r['batch']:5d} {r['train']:14.3f} {1e3 * r['chunk']:10.1f} "
               f"{1e3 * r['nocache']:13.1f} {r['chunk'] / r['nocache']:15.2f} "
               f"{1e3 * r['backbone']:13.1f} {r['chunk'] / r['backbone']:14.2f}")
+    print(f"\n{'preset':10} {'chunk, norm of 2026-12-17 (ms)':>31} {'chunk, fused norm (ms)':>22} {'new/old':>8}")
+    for r in rows:
+        print(f"{r['preset']:10} {1e3 * r['norm_old']:31.1f} {1e3 * r['norm_new']:22.1f} {r['norm_new'] / r['norm_old']:8.2f}")
+    if any(r["onnx"] for r in rows):
+        print(f"\n{'preset':10} {'export (s)':>10} {'max |onnx - eager|':>18} {'eager (ms)':>10} {'onnxruntime (ms)':>16} "
+              f"{'onnx/eager':>10}")
+        for r in rows:
+            o = r["onnx"]
+            if o:
+                print(f"{r['preset']:10} {o['export_s']:10.1f} {o['max_abs_diff']:18.2e} {1e3 * o['eager']:10.1f} "
+                      f"{1e3 * o['onnx']:16.1f} {o['onnx'] / o['eager']:10.2f}")
     if device.type == "cpu" and paper_batch < 64:
         print(f"(paper preset trained at batch {paper_batch} here, not the paper's 64: a GPU job)")
     for r in rows:
@@ -152,10 +253,13 @@ def main(argv: list[str] | None = None) -> None:
             print(f"{r['preset']}: one chunk uses {1e3 * r['cpu_chunk']:.1f} ms of CPU time, {1e3 * r['cpu_nocache']:.1f} ms "
                   f"without the key/value cache (ratio {r['cpu_chunk'] / r['cpu_nocache']:.2f}; 1 thread; wall times "
                   f"above are larger when other jobs share the CPU)")
-    small = rows[0]
-    best = min(small["chunk"], small["cpu_chunk"] or small["chunk"])
-    print(f"cpu-small inference {1e3 * small['chunk']:.1f} ms wall / {1e3 * best:.1f} ms best per chunk "
-          f"(target < 50 ms): {'OK' if best < 0.05 else 'MISSED'}")
+    targets = {"cpu-small": 0.020, "paper": 0.250}  # issue 17: wall per chunk on the 2-core CPU
+    for r in rows:
+        if r["preset"] in targets:
+            best = min(r["chunk"], r["cpu_chunk"] or r["chunk"])
+            goal = targets[r["preset"]]
+            print(f"{r['preset']} inference {1e3 * r['chunk']:.1f} ms wall / {1e3 * best:.1f} ms best per chunk "
+                  f"(target <= {1e3 * goal:.0f} ms on 2 cores): {'OK' if best <= goal else 'MISSED'}")
     if peak is not None:
         print(f"cpu-small training run peak memory {peak:.2f} GiB ({a.memory_steps} steps, batch "
               f"{preset('cpu-small').train.batch_size}; target < 4 GiB): {'OK' if peak < 4 else 'MISSED'}")

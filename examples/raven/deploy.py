@@ -5,11 +5,15 @@ Usage::
 
     python examples/raven/deploy.py --checkpoint runs/pick/ --config examples/raven/configs/ur5_real.yaml
     python examples/raven/deploy.py --checkpoint runs/pick/ --config examples/raven/configs/ur5_sim.yaml --max-steps 50
+    python examples/raven/deploy.py --onnx pick.onnx --config examples/raven/configs/ur5_real.yaml   # onnxruntime
 
 A fixed-rate loop (``rate_hz``, 5 Hz by default) grabs synchronised frames with their calibrated camera parameters,
 runs the policy (a chunk of 16 absolute targets, the first ``n_action_steps = 8`` executed) and streams each target
 through the safety filter (workspace box, per-step translation / rotation limits) to the arm. It stops on Ctrl-C,
 SIGTERM, a stale or unsynchronised camera, or any error, and the arm is stopped in every case.
+
+With ``inference: {mode: async}`` in the config, the next chunk is predicted in the background while the current
+one executes, and overlapping chunks are blended (``blending: none | ensemble | crossfade``).
 
 Start with ``--dry-run`` on a new setup: everything runs but nothing is commanded; the targets are printed.
 """
@@ -32,7 +36,9 @@ from raven.real.config import load_config  # noqa: E402
 
 def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    p.add_argument("--checkpoint", required=True, help="checkpoint or run directory (the newest checkpoint is used)")
+    src = p.add_mutually_exclusive_group(required=True)
+    src.add_argument("--checkpoint", help="checkpoint or run directory (the newest checkpoint is used)")
+    src.add_argument("--onnx", help="an exported RAVEN policy (raven.export.export_onnx), run with onnxruntime")
     p.add_argument("--config", required=True, help="robot.yaml (backends, calibration, safety limits)")
     p.add_argument("--max-steps", type=int, default=None, help="stop after this many control steps")
     p.add_argument("--dry-run", action="store_true", help="run everything but never command the arm")
@@ -77,9 +83,14 @@ def main(argv: Sequence[str] | None = None) -> int:
     from raven.real.control_loop import ControlLoop
     from raven.real.factory import build_hardware, build_safety, move_home
 
-    check_checkpoint_policy(args.checkpoint, args.policy)
     config = load_config(args.config)
-    policy = load_policy(args.checkpoint, device=args.device or config.device, n_action_steps=config.n_action_steps)
+    if args.onnx:
+        from raven.export import load_onnx_policy
+
+        policy = load_onnx_policy(args.onnx, n_action_steps=config.n_action_steps)
+    else:
+        check_checkpoint_policy(args.checkpoint, args.policy)
+        policy = load_policy(args.checkpoint, device=args.device or config.device, n_action_steps=config.n_action_steps)
 
     def on_sigterm(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
@@ -102,13 +113,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 move_home(hw.arm, config, build_safety(config))  # checked against the workspace box first
             loop = ControlLoop(hw.arm, hw.cameras, policy, build_safety(config), rate_hz=config.rate_hz,
                                n_action_steps=config.n_action_steps, max_steps=args.max_steps, dry_run=args.dry_run,
-                               on_step=on_step)
+                               on_step=on_step, inference=config.inference)
             result = loop.run()
     finally:
         signal.signal(signal.SIGTERM, previous)
     mean_tick = sum(result.tick_seconds) / max(1, len(result.tick_seconds))
     print(f"{result.reason}: {result.steps} steps, {result.overruns} overruns, {result.modified_commands} commands "
           f"limited by the safety filter, mean step {mean_tick * 1000:.0f} ms"
+          + (f", {result.chunks} chunks, {result.starved_ticks} ticks waited for one" if result.chunks else "")
           + (f"; {result.error}" if result.error else ""))
     return 0 if result.reason in ("max_steps", "interrupted", "stopped") else 1
 
