@@ -119,3 +119,21 @@ def test_every_task_has_a_work_surface_for_the_viewpoint_pivot(task):
         env.close()
     with pytest.raises(ValueError, match="robosuite_env"):
         work_surface_height(object())
+
+
+def test_a_seed_claimed_by_another_collection_is_not_collected_twice(tmp_path):
+    """Two collections into one directory (issue 18, case 4): a seed another live process claimed is skipped, and
+    the final count is read from the disk."""
+    from raven.data import DatasetWriter
+    from raven.sim.collect import seed_key
+
+    out = tmp_path / "shared"
+    first = collect("Lift", 1, out, workers=0, height=H, width=W, seed=10, progress=False)
+    assert first.written == 1 and existing_seeds(out) == {10}
+    other = DatasetWriter(out)  # "another collection" (this process stands in for it) is running seed 11
+    assert other.claim(seed_key(11))
+    second = collect("Lift", 2, out, workers=0, height=H, width=W, seed=10, progress=False)
+    assert existing_seeds(out) == {10, 12} and second.written == 1 and second.skipped == 2  # 10 present, 11 claimed
+    assert second.total == 2
+    keys = DatasetWriter(out).episode_keys()
+    assert keys == {"seed:10", "seed:12"}

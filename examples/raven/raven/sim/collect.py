@@ -36,6 +36,7 @@ class EpisodeOutcome:
     index: int | None
     seconds: float
     corrupted_frames: int = 0
+    skipped: bool = False  # another writer holds (or claimed) this seed: nothing was written
 
 
 @dataclass
@@ -45,7 +46,7 @@ class CollectResult:
     Attributes:
         out: the dataset directory.
         written: episodes written by this run.
-        skipped: seeds skipped because the dataset already had them.
+        skipped: seeds skipped because the dataset already had them (or another collection claimed them).
         failed_seeds: seeds whose expert episode did not succeed (not written).
         total: successful episodes of the seed range in the dataset after the run.
         seconds: wall time.
@@ -68,13 +69,23 @@ def existing_seeds(out: str | os.PathLike) -> set[int]:
         return set()
     from raven.data import EpisodeDataset
 
+    import warnings
+
     seeds = set()
-    with EpisodeDataset(root, check=False) as ds:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # damaged files are reported once, by DatasetWriter
+        ds = EpisodeDataset(root, check=True, skip_damaged=True)
+    with ds:
         for i in range(len(ds)):
             meta = ds.episode_metadata(i)
             if meta.get("success") and meta.get("seed") is not None:
                 seeds.add(int(meta["seed"]))
     return seeds
+
+
+def seed_key(seed: int) -> str:
+    """The ``episode_key`` of a collected episode: a dataset holds one episode per seed, whatever the writers."""
+    return f"seed:{int(seed)}"
 
 
 # ---------------------------------------------------------------------- worker side
@@ -128,6 +139,16 @@ def _worker_run(seed: int) -> EpisodeOutcome:
     writer = _WORKER["writer"]
     config = _WORKER["config"]
     start = time.perf_counter()
+    if not writer.claim(seed_key(seed)):  # another collection wrote it or is running it
+        return EpisodeOutcome(seed=int(seed), success=False, steps=0, index=None, seconds=0.0, skipped=True)
+    try:
+        return _run_claimed(env, writer, config, seed, start)
+    finally:
+        writer.release(seed_key(seed))
+
+
+def _run_claimed(env: Any, writer: Any, config: dict[str, Any], seed: int, start: float) -> EpisodeOutcome:
+    from raven.sim.experts import make_expert, run_episode
     corrupted_before = env.corrupted_frames
     viewpoint = None
     if "perturber" in _WORKER:  # the agent-view camera orbited for this episode (seeded by the episode seed)
@@ -146,6 +167,7 @@ def _worker_run(seed: int) -> EpisodeOutcome:
         "image_size": [env.height, env.width],
         "horizon": env.horizon,
         "viewpoint": viewpoint,
+        "episode_key": seed_key(seed),
     }
     rec = writer.record_episode(metadata)
     try:
@@ -160,12 +182,13 @@ def _worker_run(seed: int) -> EpisodeOutcome:
     )
     index = None
     if result.success:
-        index = rec.commit()
+        index = rec.commit()  # None: another writer committed this seed first (nothing written)
     else:
         rec.discard()
     return EpisodeOutcome(
         seed=int(seed),
         success=bool(result.success),
+        skipped=bool(result.success and index is None),
         steps=int(result.steps),
         index=index,
         seconds=time.perf_counter() - start,
@@ -332,7 +355,9 @@ def collect(
 
     def report(outcome: EpisodeOutcome) -> None:
         result.outcomes.append(outcome)
-        if outcome.success:
+        if outcome.skipped:
+            result.skipped += 1
+        elif outcome.success:
             result.written += 1
             if bar is not None:
                 bar.update(1)
@@ -381,6 +406,6 @@ def collect(
     finally:
         if bar is not None:
             bar.close()
-    result.total = have + result.written
+    result.total = len([s for s in existing_seeds(out_path) if s >= seed])  # counted on disk: other writers too
     result.seconds = time.perf_counter() - start
     return result
