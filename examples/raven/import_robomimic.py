@@ -1,5 +1,9 @@
 """Convert robomimic / MimicGen HDF5 demonstrations into a RAVEN episode dataset.
 
+Files in robosuite's own demonstration layout (``collect_human_demonstrations.py``) import too;
+``--current-model`` replays them on the current robosuite model when their stored XML no longer loads.
+Running the command again resumes an interrupted import (demonstrations already imported are skipped).
+
 The source files store no camera parameters: the demonstrations are replayed in robosuite from
 their MuJoCo states, the requested cameras are re-rendered with their per-step intrinsics and
 extrinsics, and the OSC delta commands become absolute end-effector targets
@@ -35,6 +39,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--filter-key", default=None, help="only the demos of mask/<key> (e.g. train, valid)")
     parser.add_argument("--compression", choices=["gzip", "lzf", "none"], default="gzip")
     parser.add_argument("--workers", type=int, default=1, help="parallel processes (each renders on its own)")
+    parser.add_argument("--current-model", action="store_true",
+                        help="replay on the current robosuite model instead of each demo's stored XML (older files)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
@@ -51,9 +57,12 @@ def main(argv: list[str] | None = None) -> int:
         compression=None if args.compression == "none" else args.compression,
         workers=args.workers,
         progress=not args.no_progress,
+        use_current_model=args.current_model,
     )
-    ok = sum(bool(r["success"]) for r in summary["reports"])
-    print(f"wrote {len(summary['episodes'])} episodes to {args.out} ({ok} successful at their final state)")
+    written = [r for r in summary["reports"] if not r.get("skipped")]
+    ok = sum(bool(r["success"]) for r in written)
+    print(f"wrote {len(written)} episodes to {args.out} ({ok} successful at their final state); "
+          f"{len(summary['skipped'])} demonstrations were already there (skipped)")
     return 0
 
 

@@ -124,8 +124,11 @@ class RobomimicFile:
         attrs = self._f["data"].attrs
         if "env_args" in attrs:
             meta = json.loads(_decode(attrs["env_args"]))
-        elif "env_info" in attrs and "env" in attrs:  # robosuite's own demo.hdf5
-            meta = {"env_name": _decode(attrs["env"]), "type": 1, "env_kwargs": json.loads(_decode(attrs["env_info"]))}
+        elif "env_info" in attrs and "env" in attrs:  # robosuite's own demo.hdf5 (collect_human_demonstrations.py)
+            info = json.loads(_decode(attrs["env_info"]))
+            info.pop("env_name", None)  # env_info repeats the name: it is make()'s first argument, not a keyword
+            meta = {"env_name": _decode(attrs["env"]), "type": 1, "env_kwargs": info, "format": "robosuite",
+                    "env_version": _decode(attrs["repository_version"]) if "repository_version" in attrs else None}
         else:
             self._f.close()
             raise ValueError(f"input: {self.path.name} lacks data.attrs['env_args'] (the environment's construction arguments)")
@@ -224,6 +227,7 @@ def make_env_from_env_args(env_meta: Mapping[str, Any]) -> Any:
     kwargs = copy.deepcopy(dict(env_meta.get("env_kwargs", {})))
     for k in _DROPPED_KWARGS:
         kwargs.pop(k, None)
+    kwargs.pop("env_name", None)  # some writers repeat it among the keyword arguments
     _convert_controller_configs(kwargs)
     return suite.make(
         env_meta["env_name"],
@@ -338,11 +342,18 @@ def osc_targets_from_commands(
 # --------------------------------------------------------------------------------------
 
 
-def _load_model(env: Any, model_xml: str | None) -> None:
+def _load_model(env: Any, model_xml: str | None, where: str = "demo") -> None:
     env.reset()
     if model_xml:
         xml = env.edit_model_xml(model_xml)
-        env.reset_from_xml_string(xml)
+        try:
+            env.reset_from_xml_string(xml)
+        except Exception as exc:  # e.g. meshes of an older robosuite that no longer exist
+            raise ValueError(
+                f"{where}: the stored scene XML (model_file) does not load with this robosuite ({type(exc).__name__}: "
+                f"{str(exc).splitlines()[0] if str(exc) else ''}); replay on the current robosuite model instead "
+                "with --current-model (use_current_model=True)"
+            ) from None
         env.sim.reset()
 
 
@@ -366,8 +377,13 @@ def replay_demo(
     width: int,
     *,
     where: str = "demo",
+    use_current_model: bool = False,
 ) -> tuple[Episode, dict[str, Any]]:
     """Replay one demonstration in ``env`` and build its :class:`Episode` (metadata without source info).
+
+    With ``use_current_model`` the demonstration's stored scene XML (``model_file``) is not loaded: the states
+    are replayed on the environment's own model (for files recorded with an older robosuite whose XML names
+    meshes that no longer exist; the state sizes must match).
 
     Returns:
         ``(episode, report)`` where ``report`` has ``success`` (the task check at the final state) and, when the
@@ -375,7 +391,7 @@ def replay_demo(
     """
     from raven.sim import cameras as sim_cameras
 
-    _load_model(env, demo.get("model_file"))
+    _load_model(env, None if use_current_model else demo.get("model_file"), where)
     sim = env.sim
     available = sim_cameras.camera_names_in_model(sim)
     missing = [c for c in cameras if c not in available]
@@ -450,9 +466,17 @@ def replay_demo(
     return episode, report
 
 
-def _episode_metadata(env_meta: Mapping[str, Any], source: str, name: str, report: dict[str, Any], attrs: dict[str, Any]) -> dict[str, Any]:
+def demo_key(source: Path, name: str) -> str:
+    """The ``episode_key`` of an imported demonstration: the source file's name and size and the demo's name,
+    so the same file imported twice (or an interrupted import resumed) never gives a demonstration twice."""
+    return f"demo:{source.name}:{source.stat().st_size}:{name}"
+
+
+def _episode_metadata(env_meta: Mapping[str, Any], source: str, name: str, report: dict[str, Any], attrs: dict[str, Any],
+                      key: str | None = None) -> dict[str, Any]:
     return {
         "task": env_meta["env_name"],
+        "episode_key": key,
         "source_file": source,
         "source_demo": name,
         "success": report["success"],
@@ -472,13 +496,20 @@ def _worker_init(config: dict[str, Any]) -> None:
     _WORKER["writer"] = DatasetWriter(config["out"], compression=config["compression"])
 
 
-def _worker_run(name: str) -> tuple[str, int, dict[str, Any]]:
+def _worker_run(name: str) -> tuple[str, int | None, dict[str, Any]]:
     cfg, src, env, writer = _WORKER["config"], _WORKER["src"], _WORKER["env"], _WORKER["writer"]
-    demo = src.demo(name)
-    episode, report = replay_demo(env, demo, cfg["cameras"], cfg["height"], cfg["width"], where=f"{src.path.name}:{name}")
-    episode.metadata = _episode_metadata(src.env_meta, src.path.name, name, report, demo["attrs"])
-    episode.validate()
-    return name, writer.add_episode(episode), report
+    key = demo_key(src.path, name)
+    if not writer.claim(key):  # already imported, or being imported by another process
+        return name, None, {"skipped": True}
+    try:
+        demo = src.demo(name)
+        episode, report = replay_demo(env, demo, cfg["cameras"], cfg["height"], cfg["width"], where=f"{src.path.name}:{name}",
+                                      use_current_model=cfg.get("use_current_model", False))
+        episode.metadata = _episode_metadata(src.env_meta, src.path.name, name, report, demo["attrs"], key)
+        episode.validate()
+        return name, writer.add_episode(episode), report
+    finally:
+        writer.release(key)
 
 
 def import_robomimic(
@@ -494,8 +525,13 @@ def import_robomimic(
     compression: str | None = "gzip",
     workers: int = 1,
     progress: bool = True,
+    use_current_model: bool = False,
 ) -> dict[str, Any]:
     """Convert a robomimic / MimicGen HDF5 file into a RAVEN dataset directory (appending if it exists).
+
+    Files in robosuite's own demonstration layout (``collect_human_demonstrations.py``: ``env`` and
+    ``env_info`` attributes, ``model_file`` per demo) are accepted too. Demonstrations already in the dataset
+    (same source file, same demo: :func:`demo_key`) are skipped, so running the import again resumes it.
 
     Args:
         input_path: the ``.hdf5`` file.
@@ -509,9 +545,12 @@ def import_robomimic(
         workers: number of processes (spawned, each with its own simulator and renderer). With more than
             one, episodes are numbered in the order they finish; ``source_demo`` in their metadata names them.
         progress: show a progress bar (tqdm).
+        use_current_model: replay on the current robosuite model instead of each demo's stored XML
+            (:func:`replay_demo`).
 
     Returns:
-        ``{"episodes": [indices written], "demos": [names, same order], "reports": [per-demo replay reports]}``.
+        ``{"episodes": [indices written, None for a skipped demo], "demos": [names, same order],
+        "reports": [per-demo replay reports], "skipped": [demos already in the dataset]}``.
     """
     for name, v in (("height", height), ("width", width), ("workers", workers)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
@@ -542,7 +581,14 @@ def import_robomimic(
         },
     )
     # create / check meta.json before anything is rendered
-    existing = DatasetWriter(out_dir, meta, compression=compression).meta
+    created = not Path(out_dir).exists()
+    try:
+        existing = DatasetWriter(out_dir, meta, compression=compression).meta
+        _check_env_builds(env_meta)
+    except BaseException:
+        if created:  # leave no empty dataset behind a refused or failed import
+            _remove_empty_dataset(Path(out_dir))
+        raise
     for c in cameras:
         have = existing["cameras"].get(c, {})
         if have.get("height", height) != height or have.get("width", width) != width:
@@ -551,7 +597,7 @@ def import_robomimic(
                 f"{have.get('height')}x{have.get('width')}, got {height}x{width}"
             )
     config = {"input": str(input_path), "out": str(out_dir), "cameras": cameras, "height": int(height),
-              "width": int(width), "compression": compression}
+              "width": int(width), "compression": compression, "use_current_model": bool(use_current_model)}
     bar = None
     if progress:
         try:
@@ -588,7 +634,30 @@ def import_robomimic(
                     results[n] = (index, report)
                     if bar is not None:
                         bar.update(1)
+    except BaseException:
+        if created:
+            _remove_empty_dataset(Path(out_dir))
+        raise
     finally:
         if bar is not None:
             bar.close()
-    return {"episodes": [results[n][0] for n in names], "demos": names, "reports": [results[n][1] for n in names]}
+    return {"episodes": [results[n][0] for n in names], "demos": names, "reports": [results[n][1] for n in names],
+            "skipped": [n for n in names if results[n][1].get("skipped")]}
+
+
+def _check_env_builds(env_meta: Mapping[str, Any]) -> None:
+    """The environment is one robosuite knows (checked before anything is rendered)."""
+    import robosuite as suite
+
+    if env_meta["env_name"] not in suite.ALL_ENVIRONMENTS:
+        raise ValueError(f"input: environment {env_meta['env_name']!r} is not one of robosuite's {sorted(suite.ALL_ENVIRONMENTS)}")
+
+
+def _remove_empty_dataset(root: Path) -> None:
+    """Delete a dataset directory this import created if it holds no episode (meta.json, lock, empty folders)."""
+    import shutil
+
+    from .storage import _list_episode_files
+
+    if root.is_dir() and not _list_episode_files(root):
+        shutil.rmtree(root, ignore_errors=True)
