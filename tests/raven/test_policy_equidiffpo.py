@@ -245,6 +245,17 @@ def test_errors():
         model.eval().predict_absolute(random_obs(cfg), noise=torch.zeros(3))
 
 
+def test_state_dict_keys_do_not_depend_on_the_mode():
+    # escnn caches expanded filters as buffers in eval mode; the model keeps its layers out of that, so EMA copies,
+    # checkpoints and fresh models agree
+    model = build_model(tiny_config())
+    keys = set(model.state_dict())
+    assert keys == set(model.eval().state_dict()) == set(model.train().state_dict())
+    assert not any(k.endswith(".filter") or k.endswith(".expanded_bias") for k in keys)
+    other = build_model(tiny_config()).eval()
+    other.load_state_dict(model.state_dict())
+
+
 # -- equivariance ------------------------------------------------------------------------------------------------
 def test_image_encoder_is_exactly_equivariant_under_rot90_with_escnn():
     torch.manual_seed(1)

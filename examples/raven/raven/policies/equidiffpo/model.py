@@ -134,6 +134,7 @@ class EquiDiffPoModel(PolicyModel):
         self.gripper_state = nn.ModuleList([MinMax(g) for g in self.gripper_dims])
         self.gripper_action = nn.ModuleList([MinMax(1) for _ in range(A)])
         self.scheduler = _make_scheduler(ec)
+        self.train(True)  # a fresh escnn convolution holds a cached filter buffer; drop it (see train())
 
     def train(self, mode: bool = True) -> "EquiDiffPoModel":
         """Set the training mode; escnn's layers stay in theirs.
