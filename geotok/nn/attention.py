@@ -185,6 +185,16 @@ class GTAttention(nn.Module):
         """``gamma`` per head, shape ``(num_heads,)``."""
         return self.log_distance_scale.exp()
 
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input types: queries, keys (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.query_type, self.key_type)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type: the output tokens' features."""
+        return self.output_type
+
     def extra_repr(self) -> str:
         return (
             f"query_type={str(self.query_type)!r}, key_type={str(self.key_type)!r}, num_heads={self.num_heads}, "

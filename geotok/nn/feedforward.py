@@ -74,6 +74,16 @@ class GeometricFeedForward(nn.Module):
             nn.Linear(hidden_dim, self.output_type.dim, bias=bias),
         )
 
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.feature_type,)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type."""
+        return self.output_type
+
     def forward(self, x: GeometricTokens | Tensor) -> GeometricTokens | Tensor:
         """Apply the MLP to the canonical features (tokens in, tokens out; tensor in, tensor out)."""
         if isinstance(x, Tensor):

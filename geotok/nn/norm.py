@@ -84,6 +84,16 @@ class GeometricLayerNorm(nn.Module):
             self.register_parameter("scalar_bias", None)
             self.gains = nn.ParameterList()
 
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.feature_type,)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type (the input type)."""
+        return self.feature_type
+
     def extra_repr(self) -> str:
         return f"{str(self.feature_type)!r}, eps={self.eps}, elementwise_affine={self.elementwise_affine}"
 

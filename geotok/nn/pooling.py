@@ -42,6 +42,16 @@ class GlobalPool(nn.Module):
         self.feature_type = as_feature_type(feature_type, "feature_type")
         self.return_parts = bool(return_parts)
 
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.feature_type,)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type: the pooled world-frame features."""
+        return self.feature_type
+
     def extra_repr(self) -> str:
         return f"{str(self.feature_type)!r}, return_parts={self.return_parts}"
 

@@ -119,6 +119,16 @@ class GeometricTransformerEncoderLayer(nn.Module):
         self.ffn = GeometricFeedForward(ft, hidden_dim, activation=activation, dropout=dropout)
         self.dropout = nn.Dropout(_check_dropout(dropout, "dropout"))
 
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.feature_type,)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type (the input type)."""
+        return self.feature_type
+
     def forward(self, tokens: GeometricTokens, *, causal: bool = False) -> GeometricTokens:
         """Tokens ``(..., N)`` -> tokens ``(..., N)`` with the same poses and mask."""
         check_tokens(tokens, "tokens", self.feature_type)
@@ -181,6 +191,16 @@ class GeometricTransformerEncoder(nn.Module):
             for _ in range(_check_layers(num_layers))
         )
         self.norm = GeometricLayerNorm(ft, eps=norm_eps) if final_norm else nn.Identity()
+
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.feature_type,)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type (the input type)."""
+        return self.feature_type
 
     def forward(self, tokens: GeometricTokens, *, causal: bool = False) -> GeometricTokens:
         """Run all blocks (``causal`` applies to every self-attention)."""
@@ -248,6 +268,16 @@ class GeometricTransformerDecoderLayer(nn.Module):
         """The cross-attention keys/values of ``memory``, to pass as ``memory`` to :meth:`forward` repeatedly."""
         check_tokens(memory, "memory", self.memory_type)
         return self.cross_attn.precompute_keys(memory)
+
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input types: tokens, memory (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.feature_type, self.memory_type)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type (the tokens' type)."""
+        return self.feature_type
 
     def forward(
         self, tokens: GeometricTokens, memory: GeometricTokens | GTAKeyCache, *, causal: bool | None = None
@@ -350,6 +380,16 @@ class GeometricTransformerDecoder(nn.Module):
         check_tokens(memory, "memory", self.memory_type)
         caches = tuple(layer.prepare_memory(memory) for layer in self.layers)
         return DecoderMemoryCache(caches, memory.batch_shape, self)
+
+    @property
+    def input_types(self) -> tuple[FeatureType, ...]:
+        """Declared input types: tokens, memory (for :func:`geotok.testing.assert_equivariant`)."""
+        return (self.feature_type, self.memory_type)
+
+    @property
+    def output_types(self) -> FeatureType:
+        """Declared output type (the tokens' type)."""
+        return self.feature_type
 
     def forward(
         self,

@@ -1,8 +1,10 @@
 """Public testing helpers: hypothesis strategies and equivariance checks.
 
 * :mod:`geotok.testing.strategies`: rotations (incl. near identity and near pi), SE(3) elements
-  (incl. large translations), batch shapes, dtypes, tensors.
-* :mod:`geotok.testing.equivariance`: group actions and :func:`assert_equivariant`.
+  (incl. large translations), batch shapes, dtypes, tensors, feature types, token sets (with
+  masks, empty rows, far-away poses) and cross-attention inputs.
+* :mod:`geotok.testing.equivariance`: group actions and :func:`assert_equivariant`, which infers
+  the actions of a module that declares ``input_types`` and ``output_types``.
 * :mod:`geotok.testing.tolerances`: the default tolerances per dtype.
 
 ``geotok.testing.strategies`` needs `hypothesis <https://hypothesis.readthedocs.io>`_; it is
@@ -16,6 +18,10 @@ from typing import Any
 
 from geotok.testing.equivariance import (
     DEFAULT_SAMPLE_KINDS,
+    INFER,
+    DeclaresFeatureTypes,
+    declared_action,
+    infer_actions,
     EquivarianceReport,
     GroupAction,
     LeafError,
@@ -34,6 +40,10 @@ from geotok.testing.tolerances import TOLERANCES, Tolerance, default_tolerance
 
 __all__ = [
     "DEFAULT_SAMPLE_KINDS",
+    "INFER",
+    "DeclaresFeatureTypes",
+    "declared_action",
+    "infer_actions",
     "EquivarianceReport",
     "GroupAction",
     "LeafError",

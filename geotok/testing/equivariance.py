@@ -29,7 +29,7 @@ from __future__ import annotations
 import math
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, Protocol
 
 import torch
 from torch import Tensor
@@ -52,6 +52,9 @@ __all__ = [
     "check_equivariance",
     "assert_equivariant",
     "assert_invariant",
+    "DeclaresFeatureTypes",
+    "declared_action",
+    "infer_actions",
 ]
 
 ActionSpec = Any  # GroupAction | callable | str | None | representation | tuple/list/dict of those
@@ -245,6 +248,79 @@ def _act(spec: ActionSpec, g: Any, x: Any) -> Any:
             raise ValueError(f"no action given for output key(s) {sorted(map(str, missing))}")
         return {k: _act(spec[k], g, v) for k, v in x.items()}
     return as_action(spec)(g, x)
+
+
+# ----------------------------------------------------------------------------------------------
+# actions inferred from declared feature types
+# ----------------------------------------------------------------------------------------------
+
+
+class DeclaresFeatureTypes(Protocol):
+    """What a module declares so that :func:`assert_equivariant` can infer its actions.
+
+    ``input_types`` has one entry per positional input, ``output_types`` describes the output
+    (a tuple/list/dict for a structured output). An entry is a :class:`~geotok.FeatureType`
+    (or anything with ``.apply`` and ``.dim``), ``None`` (invariant) or an action. What it means
+    depends on the value it meets (see :func:`declared_action`): tokens of that type (their poses
+    move, canonical features stay), or a plain tensor of world-frame features of that type.
+    The layers of :mod:`geotok.nn` and :class:`geotok.interop.e3nn.E3nnTokenLayer` implement it.
+    """
+
+    @property
+    def input_types(self) -> Sequence[Any]: ...
+
+    @property
+    def output_types(self) -> Any: ...
+
+
+def _declared(t: Any, g: Any, x: Any) -> Any:
+    if isinstance(t, (tuple, list)) and isinstance(x, (tuple, list)):
+        if len(t) != len(x):
+            raise ValueError(f"declared types {t!r} do not match a {type(x).__name__} of {len(x)} elements")
+        return type(x)(_declared(ti, g, xi) for ti, xi in zip(t, x))
+    if isinstance(t, Mapping) and isinstance(x, Mapping):
+        return {k: _declared(t.get(k), g, v) for k, v in x.items()}
+    if _is_tokens(x):
+        return _transform_tokens(g, x)
+    if isinstance(x, SE3):
+        return _left_multiply_poses(g, x)
+    if isinstance(x, Tensor) and not x.is_floating_point():
+        return x  # masks, indices
+    if isinstance(t, (GroupAction, str)) or t is None or callable(t) and not hasattr(t, "apply"):
+        return as_action(t)(g, x)
+    return by_representation(t)(g, x)
+
+
+def declared_action(feature_type: Any) -> GroupAction:
+    """The action a declared type stands for, chosen by the value it acts on.
+
+    * :class:`~geotok.GeometricTokens`: ``tokens.transform(g)`` (the canonical features of any
+      type are invariant; the poses move);
+    * :class:`~geotok.groups.SE3`: ``g @ P``;
+    * a bool or integer tensor (a mask, indices): unchanged;
+    * a floating tensor: world-frame features of ``feature_type`` (``rho(g) x``); ``None`` leaves
+      it unchanged and a string or :class:`GroupAction` is used as given (:func:`as_action`);
+    * a tuple/list/dict: element by element against a tuple/list/dict of types.
+    """
+    return GroupAction(lambda g, x: _declared(feature_type, g, x), f"declared({feature_type})")
+
+
+def infer_actions(fn: Any, num_inputs: int) -> tuple[list[GroupAction], GroupAction]:
+    """Input and output actions of a module that declares ``input_types`` and ``output_types``.
+
+    Raises:
+        TypeError: ``fn`` declares neither (pass the actions explicitly).
+        ValueError: it is called with more inputs than it declares.
+    """
+    if not (hasattr(fn, "input_types") and hasattr(fn, "output_types")):
+        raise TypeError(
+            f"fn: expected a module that declares input_types and output_types (geotok.nn layers do), got "
+            f"{type(fn).__name__}; pass input_actions and output_actions"
+        )
+    types_in = tuple(fn.input_types)
+    if num_inputs > len(types_in):
+        raise ValueError(f"inputs: {type(fn).__name__} declares {len(types_in)} input type(s), got {num_inputs} input(s)")
+    return [declared_action(t) for t in types_in[:num_inputs]], declared_action(fn.output_types)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -541,11 +617,15 @@ def _group_samples(
     raise TypeError(f"g must be None, an SE3 (or angle tensor) or a list of them, got {type(g).__name__}")
 
 
+#: the default of ``input_actions`` / ``output_actions``: inferred from the declared types of ``fn``
+INFER: Any = "infer from fn.input_types / fn.output_types"
+
+
 def check_equivariance(
     fn: Callable[..., Any],
     inputs: Any,
-    input_actions: ActionSpec,
-    output_actions: ActionSpec,
+    input_actions: ActionSpec = INFER,
+    output_actions: ActionSpec = INFER,
     g: Any = None,
     *,
     atol: float | None = None,
@@ -557,6 +637,10 @@ def check_equivariance(
 ) -> EquivarianceReport:
     """Like :func:`assert_equivariant` but returns the report without raising."""
     args = inputs if isinstance(inputs, tuple) else (inputs,)
+    if input_actions is INFER or output_actions is INFER:
+        inferred_in, inferred_out = infer_actions(fn, len(args))
+        input_actions = inferred_in if input_actions is INFER else input_actions
+        output_actions = inferred_out if output_actions is INFER else output_actions
     if isinstance(input_actions, (tuple, list)):
         if len(input_actions) != len(args):
             raise ValueError(f"input_actions has {len(input_actions)} entries for {len(args)} input(s)")
@@ -596,8 +680,8 @@ def check_equivariance(
 def assert_equivariant(
     fn: Callable[..., Any],
     inputs: Any,
-    input_actions: ActionSpec,
-    output_actions: ActionSpec,
+    input_actions: ActionSpec = INFER,
+    output_actions: ActionSpec = INFER,
     g: Any = None,
     *,
     atol: float | None = None,
@@ -623,9 +707,11 @@ def assert_equivariant(
         fn: the function or module under test; called as ``fn(*inputs)``.
         inputs: the positional arguments of ``fn`` as a tuple (any other object is one argument).
         input_actions: one action per input (a tuple/list), or one action for all inputs.
-            See :func:`as_action` for what an action may be.
+            See :func:`as_action` for what an action may be. Default: inferred from
+            ``fn.input_types`` (a module that declares its types, :class:`DeclaresFeatureTypes`;
+            see :func:`declared_action`), so ``assert_equivariant(layer, (tokens,))`` is enough.
         output_actions: the action on the output; a tuple/list/dict acts element-wise on a
-            tuple/list/dict output.
+            tuple/list/dict output. Default: inferred from ``fn.output_types``.
         g: the group element(s): an :class:`~geotok.groups.SE3` (its batch dims align with the
             leading dims of the inputs), a list of them, or ``None`` to draw ``n_samples``
             elements of batch shape ``g_shape`` from a generator seeded with ``seed``. The draws

@@ -1,4 +1,5 @@
-"""Hypothesis strategies for geometric tests: rotations, SE(3) elements, shapes, dtypes, tensors.
+"""Hypothesis strategies for geometric tests: rotations, SE(3) elements, shapes, dtypes, tensors,
+feature types, token sets and the inputs of a cross-attention layer.
 
 Every tensor is built deterministically from values hypothesis draws (a kind and an integer
 seed for a :class:`torch.Generator`), so derandomized profiles reproduce the same examples and a
@@ -41,6 +42,12 @@ __all__ = [
     "se3_elements",
     "tensors",
     "rotation_from_kind",
+    "TOKEN_SPREAD",
+    "FAR_OFFSET",
+    "feature_types",
+    "token_sets",
+    "cross_attention_inputs",
+    "global_elements",
 ]
 
 #: The kinds of rotation :func:`rotations` mixes ("mixed": a kind per element).
@@ -297,3 +304,133 @@ def se3_elements(
         rotation_kinds=_check_kinds(rotation_kinds, ROTATION_KINDS, "rotation_kinds"),
         translation_kinds=_check_kinds(translation_kinds, TRANSLATION_KINDS, "translation_kinds"),
     )
+
+
+# ----------------------------------------------------------------------------------------------
+# feature types and token sets (for testing layers on geometric tokens)
+# ----------------------------------------------------------------------------------------------
+
+#: Half-width of the cube the token positions of :func:`token_sets` are drawn in.
+TOKEN_SPREAD = 5.0
+
+#: Distance of the "far away" token sets of :func:`token_sets` (``far=True``) from the origin.
+FAR_OFFSET = 1e3
+
+
+@st.composite
+def feature_types(
+    draw: Any,
+    num_heads: int = 1,
+    *,
+    points: bool = True,
+    irreps: bool = True,
+    max_multiplicity: int = 2,
+    max_degree: int = 2,
+) -> Any:
+    """Random :class:`~geotok.FeatureType` values whose multiplicities are divisible by ``num_heads``.
+
+    Every part gets ``0 .. max_multiplicity`` copies per head (points only if ``points``); with
+    ``irreps``, each degree ``1 .. max_degree`` is present (one copy per head) or not. There is at
+    least one channel per head.
+    """
+    from geotok.features import FeatureType
+
+    if isinstance(num_heads, bool) or not isinstance(num_heads, int) or num_heads < 1:
+        raise ValueError(f"num_heads: expected a positive int, got {num_heads!r}")
+    mult = st.integers(0, max_multiplicity)
+    s, v = draw(mult), draw(mult)
+    p = draw(mult) if points else 0
+    irr: list[tuple[int, int]] = []
+    if irreps:
+        for l in range(1, max_degree + 1):
+            if draw(st.integers(0, 1)):
+                irr.append((l, num_heads))
+    if s + v + p == 0 and not irr:
+        s = 1
+    return FeatureType(s * num_heads, v * num_heads, p * num_heads, tuple(irr))
+
+
+def _token_mask(shape: tuple[int, ...], seed: int, empty_rows: bool) -> torch.Tensor:
+    gen = torch.Generator().manual_seed(seed)
+    m = torch.rand(shape, generator=gen) < 0.7
+    if empty_rows and len(shape) >= 2:
+        rows = torch.rand(shape[:-1], generator=gen) < 0.3  # some batch elements with no valid token
+        m = m & ~rows[..., None]
+    return m
+
+
+@st.composite
+def token_sets(
+    draw: Any,
+    feature_type: Any,
+    batch_shape: Sequence[int] | SearchStrategy[tuple[int, ...]] = (2,),
+    num_tokens: int | SearchStrategy[int] = 4,
+    dtype: torch.dtype | SearchStrategy[torch.dtype] = torch.float64,
+    *,
+    mask: bool = False,
+    empty_rows: bool = False,
+    spread: float = TOKEN_SPREAD,
+    far: bool = False,
+) -> Any:
+    """:class:`~geotok.GeometricTokens` with random canonical features, poses and optionally a mask.
+
+    Args:
+        feature_type: the type (or a strategy such as :func:`feature_types`).
+        batch_shape: a shape or a strategy of shapes (e.g. :func:`batch_shapes`).
+        num_tokens: ``N`` or a strategy of ints (``0`` gives empty token sets).
+        dtype: a dtype or a strategy of dtypes.
+        mask: draw a mask (about 70% valid tokens).
+        empty_rows: with ``mask``, some batch elements have no valid token at all.
+        spread: token positions lie in a cube of this half-width.
+        far: the whole set may also sit ``FAR_OFFSET`` away from the origin (float32 precision).
+
+    The poses cover every rotation kind of :func:`rotations` (near the identity, near and at pi).
+    """
+    from geotok.tokens import GeometricTokens
+
+    ft = _resolve(draw, feature_type)
+    dt = _resolve(draw, dtype)
+    shape = _shape(_resolve(draw, batch_shape)) + (int(_resolve(draw, num_tokens)),)
+    poses = draw(se3_elements(dtype=torch.float64, batch_shape=shape, max_translation=spread))
+    if far and draw(st.booleans()):
+        offset = draw(tensors((3,)))
+        offset = FAR_OFFSET * offset / torch.linalg.vector_norm(offset).clamp_min(1e-12)
+        poses = SE3.unchecked(poses.rotation, poses.translation + offset)
+    features = draw(tensors(shape + (ft.dim,), dtype=dt))
+    m = _token_mask(shape, draw(seeds()), empty_rows) if mask else None
+    return GeometricTokens(features, poses.to(dtype=dt), ft, m)
+
+
+@st.composite
+def cross_attention_inputs(
+    draw: Any,
+    query_type: Any,
+    key_type: Any = None,
+    batch_shape: Sequence[int] | SearchStrategy[tuple[int, ...]] = (2,),
+    dtype: torch.dtype | SearchStrategy[torch.dtype] = torch.float64,
+    *,
+    max_tokens: int = 5,
+    mask: bool = True,
+    empty_rows: bool = False,
+) -> tuple[Any, Any]:
+    """``(queries, keys)`` for a cross-attention layer: one batch shape and dtype, ``1 .. max_tokens``
+    queries and keys each (different counts), keys of ``key_type`` (default ``query_type``),
+    optional masks (see :func:`token_sets`)."""
+    dt = _resolve(draw, dtype)
+    shape = _shape(_resolve(draw, batch_shape))
+    qt = _resolve(draw, query_type)
+    kt = qt if key_type is None else _resolve(draw, key_type)
+    n = st.integers(1, max_tokens)
+    queries = draw(token_sets(qt, shape, n, dt, mask=mask))
+    keys = draw(token_sets(kt, shape, n, dt, mask=mask, empty_rows=empty_rows))
+    return queries, keys
+
+
+def global_elements(dtype: torch.dtype = torch.float64) -> SearchStrategy[SE3]:
+    """One global SE(3) element: every rotation kind (near identity, near pi, ...), translations up to ``1e3``.
+
+    ``dtype`` is the dtype of the inputs under test; the element itself is drawn in float64
+    (:func:`~geotok.testing.assert_equivariant` applies it in float64 and casts back).
+    """
+    del dtype
+    return se3_elements(dtype=torch.float64, max_translation=1e3)

@@ -16,7 +16,7 @@ from geotok.nn import functional as GF
 from geotok.testing import assert_equivariant, check_equivariance
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
-from nn_strategies import feature_types, global_elements, token_sets
+from geotok.testing.strategies import feature_types, global_elements, token_sets
 
 DTYPES = st.sampled_from([torch.float64, torch.float32])
 MODES = st.sampled_from(["distance", "dot"])

@@ -12,7 +12,8 @@ from geotok.groups import SE3
 from geotok.nn import DecoderMemoryCache, GeometricTransformerDecoder, GTAKeyCache, GTAttention
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
-from nn_strategies import feature_types, perturb_masked, random_init, token_sets
+from geotok.testing.strategies import feature_types, token_sets
+from nn_strategies import perturb_masked, random_init
 
 DTYPES = st.sampled_from([torch.float64, torch.float32])
 MODES = st.sampled_from(["distance", "dot"])

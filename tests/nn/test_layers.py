@@ -15,7 +15,7 @@ from geotok.nn import GeometricFeedForward, GeometricLayerNorm, GlobalPool, Sinu
 from geotok.testing import assert_equivariant
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
-from nn_strategies import feature_types, global_elements, token_sets
+from geotok.testing.strategies import feature_types, global_elements, token_sets
 
 DTYPES = st.sampled_from([torch.float64, torch.float32])
 

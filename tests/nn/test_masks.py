@@ -12,7 +12,8 @@ from geotok.nn import GeometricTransformerDecoder, GeometricTransformerEncoder, 
 from geotok.nn import functional as GF
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
-from nn_strategies import feature_types, perturb_masked, token_sets
+from geotok.testing.strategies import feature_types, token_sets
+from nn_strategies import perturb_masked
 
 DTYPES = st.sampled_from([torch.float64, torch.float32])
 MODES = st.sampled_from(["distance", "dot"])

@@ -19,7 +19,8 @@ from geotok.nn import (
 from geotok.testing import assert_equivariant
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
-from nn_strategies import feature_types, global_elements, random_init, token_sets
+from geotok.testing.strategies import feature_types, global_elements, token_sets
+from nn_strategies import random_init
 
 DTYPES = st.sampled_from([torch.float64, torch.float32])
 MODES = st.sampled_from(["distance", "dot"])
