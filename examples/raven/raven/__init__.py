@@ -11,9 +11,10 @@ The reference application of geotok. Read it top to bottom:
 - :mod:`raven.decoder`     relative action decoder (action tokens at the end-effector pose)
 - :mod:`raven.flow`        flow matching (noise at t = 0, data at t = 1)
 - :mod:`raven.model`       encoder + decoder + flow matching: the loss and the sampler
-- :mod:`raven.policy`      the policy API: reset / predict_action_chunk / select_action
-- :mod:`raven.policies`    which network a config trains: RAVEN or the Diffusion Policy baseline
-- :mod:`raven.baseline`    the Diffusion Policy baseline (``--policy diffpo``)
+- :mod:`raven.policy`      the closed-loop policy API: reset / predict_action_chunk / select_action
+- :mod:`raven.policies`    the policy registry and interface; one package per policy (``--policy raven``,
+                           ``raven-abs``, ``diffpo``, ``equidiffpo``, ``act``, ``bc``)
+- :mod:`raven.baseline`    the Diffusion Policy network (``--policy diffpo``)
 - :mod:`raven.training`    the training loop: AdamW, warm-up + cosine, EMA, resume, DDP
 - :mod:`raven.checkpoint`  safetensors + JSON checkpoints, written atomically; load_policy
 - :mod:`raven.atomic`      atomic file writes (temp file, fsync, rename), used for every file written
