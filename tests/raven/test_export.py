@@ -8,6 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 import torch
+from hypothesis import given, settings
+
+from geotok.testing import strategies as gst
 
 pytest.importorskip("onnxruntime")
 pytest.importorskip("onnxscript")
@@ -93,8 +96,23 @@ def test_what_cannot_be_exported_is_refused_by_name(tiny, tmp_path):
            for g in ("cameras", "robots")}
     with pytest.raises(ExportError, match=r"expected a tensor \(1, To, \.\.\.\)"):
         export_onnx(model, tmp_path / "x.onnx", [two])
-    with pytest.raises(ExportError, match="differs from eager PyTorch by .* nothing was written"):
-        export_onnx(model, tmp_path / "x.onnx", histories, atol=-1.0)
-    assert not (tmp_path / "x.onnx").exists() and not list(Path(tmp_path).glob(".x.onnx.*"))
     with pytest.raises(FileNotFoundError, match="no ONNX file"):
         OnnxRavenModel(tmp_path / "missing.onnx")
+
+
+def test_a_graph_that_differs_from_eager_is_not_written(tiny, tmp_path):
+    model, histories, _, _ = tiny
+    with pytest.raises(ExportError, match="differs from eager PyTorch by .* nothing was written"):
+        export_onnx(model, tmp_path / "x.onnx", histories[:1], atol=-1.0)  # no difference passes a negative atol
+    assert not (tmp_path / "x.onnx").exists() and not list(Path(tmp_path).glob(".x.onnx.*"))
+
+
+@settings(max_examples=30)
+@given(R=gst.rotations(batch_shape=(4,)), seed=gst.seeds())
+def test_the_exportable_projection_equals_the_svd_one_near_rotations(R, seed):
+    from geotok.groups import project_to_so3
+    from raven.export import polar_rotation_newton
+
+    noise = 1e-3 * torch.randn(R.shape, generator=torch.Generator().manual_seed(seed), dtype=R.dtype)
+    for M in (R, R + noise):
+        torch.testing.assert_close(polar_rotation_newton(M), project_to_so3(M), atol=1e-12, rtol=0)

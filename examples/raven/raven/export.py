@@ -14,7 +14,7 @@ order) ``<cam>.rgb`` uint8 ``(1, To, 3, h, w)``, ``<cam>.intrinsics`` ``(1, To, 
 ``<arm>.eef_quat_wxyz`` ``(1, To, 4)``, ``<arm>.gripper`` ``(1, To, G)`` (geometry float64, as
 :meth:`RavenPolicy.history_batch <raven.policy.RavenPolicy.history_batch>` gives it); ``noise`` ``(1, A, Ta, 10)``
 in the model's dtype. Outputs per robot: ``<arm>.target_pos`` ``(1, Ta, 3)``, ``<arm>.target_quat_wxyz``
-``(1, Ta, 4)``, ``<arm>.gripper`` ``(1, Ta, 1)``.
+``(1, Ta, 4)``, ``<arm>.target_gripper`` ``(1, Ta, 1)`` (the action's ``gripper``).
 
 What is refused (:class:`ExportError`, before or instead of writing a file): networks other than ``RavenModel``
 (the Diffusion Policy baseline and other registered policies), models not in float32/float64, a batch other than
@@ -24,9 +24,10 @@ differ from eager by more than ``atol``.
 
 from __future__ import annotations
 
+import contextlib
 import os
 import tempfile
-from collections.abc import Mapping, Sequence
+from collections.abc import Iterator, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -39,12 +40,13 @@ from raven.atomic import commit_temp_file
 from raven.config import Config
 from raven.flow import time_schedule
 
-__all__ = ["ExportError", "OnnxRavenModel", "RavenInference", "export_onnx", "flatten_history", "input_names",
-           "load_onnx_policy", "output_names"]
+__all__ = ["ExportError", "OnnxRavenModel", "RavenInference", "export_onnx", "exportable_geometry", "flatten_history",
+           "input_names", "load_onnx_policy", "output_names", "polar_rotation_newton"]
 
 CAMERA_FIELDS = ("rgb", "intrinsics", "extrinsics", "distortion")
 ROBOT_FIELDS = ("eef_pos", "eef_quat_wxyz", "gripper")
-OUTPUT_FIELDS = ("target_pos", "target_quat_wxyz", "gripper")
+OUTPUT_FIELDS = ("target_pos", "target_quat_wxyz", "gripper")  # the action dict's keys
+OUTPUT_NAMES = ("target_pos", "target_quat_wxyz", "target_gripper")  # in the graph (names are unique there)
 METADATA_KEY = "raven_config"
 
 
@@ -62,7 +64,7 @@ def input_names(config: Config) -> list[str]:
 
 def output_names(config: Config) -> list[str]:
     """The graph's output names in order."""
-    return [f"{r}.{f}" for r in config.model.robots for f in OUTPUT_FIELDS]
+    return [f"{r}.{f}" for r in config.model.robots for f in OUTPUT_NAMES]
 
 
 def flatten_history(history: Mapping[str, Any], config: Config) -> list[Tensor]:
@@ -85,6 +87,35 @@ def flatten_history(history: Mapping[str, Any], config: Config) -> list[Tensor]:
                                       f"{tuple(getattr(x, 'shape', ()))}")
                 flat.append(x)
     return flat
+
+
+def polar_rotation_newton(M: Tensor, iterations: int = 4) -> Tensor:
+    """The orthogonal polar factor of nearly orthonormal ``(..., 3, 3)`` matrices by Newton-Schulz iterations,
+    ``X <- X (3 I - X^T X) / 2``: matrix products only, so it exports to ONNX (which has no SVD).
+
+    For a matrix within a few percent of a rotation (camera extrinsics from a calibration are within float
+    precision) it equals :func:`geotok.groups.project_to_so3`, the SVD projection, to float precision after four
+    iterations (the error squares at each); the export's comparison with eager would catch any other case.
+    """
+    eye = torch.eye(3, dtype=M.dtype, device=M.device)
+    x = M
+    for _ in range(iterations):
+        x = 0.5 * x @ (3.0 * eye - x.transpose(-1, -2) @ x)
+    return x
+
+
+@contextlib.contextmanager
+def exportable_geometry() -> Iterator[None]:
+    """While tracing, :func:`geotok.groups.project_to_so3` (an SVD, which ONNX lacks) is
+    :func:`polar_rotation_newton` (the encoder looks it up at call time)."""
+    import geotok.groups as groups
+
+    original = groups.project_to_so3
+    groups.project_to_so3 = polar_rotation_newton
+    try:
+        yield
+    finally:
+        groups.project_to_so3 = original
 
 
 class RavenInference(nn.Module):
@@ -195,7 +226,7 @@ def export_onnx(
     os.close(fd)
     try:
         try:
-            with torch.no_grad():
+            with torch.no_grad(), exportable_geometry():
                 program = torch.onnx.export(wrapper, example, input_names=names, output_names=output_names(config),
                                             dynamo=True, opset_version=opset, external_data=False, verbose=False)
         except ExportError:
