@@ -152,8 +152,15 @@ def run_episode(
     video = None
     if video_path is not None and frames:
         video = str(write_video(frames, video_path))
+    extra = {}
+    sim = getattr(env, "sim", None)
+    if sim is not None and hasattr(sim, "get_state"):  # a digest of the whole final state: reproducibility checks
+        import hashlib
+
+        state = np.ascontiguousarray(np.asarray(sim.get_state().flatten(), dtype=np.float64))
+        extra["final_state_sha256"] = hashlib.sha256(state.tobytes()).hexdigest()
     return EpisodeResult(seed=seed, success=success, steps=steps, seconds=time.perf_counter() - start, video=video,
-                         lifted=lifted or success)
+                         lifted=lifted or success, extra=extra)
 
 
 def _viewpoint_perturber() -> Callable[[Any, np.random.Generator], None]:

@@ -264,6 +264,7 @@ class RavenSimEnv:
                 self._arms.append(_Arm(self.env, i, arm, name))
         self.robot_names: list[str] = [a.name for a in self._arms]
 
+        self._fast_render = bool(fast_render)
         if self.render_enabled and fast_render:
             self._configure_fast_render()
 
@@ -363,11 +364,33 @@ class RavenSimEnv:
         if self._seed is not None:
             # reseed in place: the placement samplers and robots hold references to this generator
             self.env.rng.bit_generator.state = np.random.default_rng(self._seed).bit_generator.state
-        self.env.reset()
+            self._rebuild_model()  # object sizes drawn from the seeded generator, placements after them
+        else:
+            self.env.reset()
         self.env.sim.forward()
         self._steps = 0
         self._object_start_height = self._object_height()
         return self.observe()
+
+    def _rebuild_model(self) -> None:
+        """Reset with the model rebuilt, so everything robosuite draws when it builds the scene (Lift's and
+        Stack's cube sizes, ...) comes from the generator just seeded: a seeded episode's initial state is a
+        function of its seed alone, whatever the process ran before. Costs a new render context (about 1.5 s
+        here). The cameras' poses and fields of view (moved by a viewpoint perturbation before the reset) are
+        kept; the arms' cached ids and controllers are looked up again."""
+        model = self.env.sim.model
+        cams = (model.cam_pos.copy(), model.cam_quat.copy(), model.cam_fovy.copy())
+        self.env.hard_reset = True
+        try:
+            self.env.reset()
+        finally:
+            self.env.hard_reset = False
+        model = self.env.sim.model
+        if model.cam_pos.shape == cams[0].shape:
+            model.cam_pos[:], model.cam_quat[:], model.cam_fovy[:] = cams
+        self._arms = [_Arm(self.env, a.robot_index, a.arm, a.name) for a in self._arms]
+        if self.render_enabled and self._fast_render:
+            self._configure_fast_render()
 
     # ------------------------------------------------------------------ task progress
     def _object_height(self) -> float | None:

@@ -103,8 +103,12 @@ class WorldFrameWrapper:
         self.g = self.fixed if self.fixed is not None else np.eye(4)
 
     def reset(self, *args: Any, **kwargs: Any) -> dict[str, Any]:
+        """Reset the environment; a seeded reset draws its world frame from the seed (its own stream), so the
+        frame of episode ``seed`` does not depend on which episodes the process ran before."""
         if self.fixed is None:
-            self.g = random_world_transform(self.rng, self.max_translation)
+            seed = kwargs.get("seed", args[0] if args else None)
+            rng = self.rng if seed is None else np.random.default_rng([int(seed), 0x57F])
+            self.g = random_world_transform(rng, self.max_translation)
         return transform_observation(self.env.reset(*args, **kwargs), self.g)
 
     def step(self, action: dict[str, Any], **kwargs: Any) -> tuple:
