@@ -320,3 +320,20 @@ def test_a_failing_background_prediction_stops_the_arm_and_propagates():
     with pytest.raises(RuntimeError, match="inference crashed"):
         loop.run()  # real background thread
     assert arm.stops == 1 and 1 <= len(arm.commands) < 40 and loop.actions.executor is None
+
+
+def test_deploy_takes_a_checkpoint_or_an_onnx_file(capsys):
+    import importlib.util
+    from pathlib import Path
+
+    script = Path(__file__).resolve().parents[2] / "examples" / "raven" / "deploy.py"
+    spec = importlib.util.spec_from_file_location("raven_deploy_script_args", script)
+    deploy = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(deploy)
+    args = deploy.parse_args(["--onnx", "pick.onnx", "--config", "robot.yaml"])
+    assert args.onnx == "pick.onnx" and args.checkpoint is None
+    assert deploy.parse_args(["--checkpoint", "runs/pick", "--config", "robot.yaml"]).onnx is None
+    for argv in (["--onnx", "pick.onnx", "--checkpoint", "runs/pick", "--config", "robot.yaml"], ["--config", "r.yaml"]):
+        with pytest.raises(SystemExit):
+            deploy.parse_args(argv)
+    assert "--checkpoint" in capsys.readouterr().err
