@@ -13,9 +13,9 @@ import torch
 
 from raven.checkpoint import load_policy
 from raven.config import preset
-from raven.data import EpisodeDataset, SequenceDataset
+from raven.data import EpisodeDataset
 from raven.policies import build_model, get_policy
-from raven.policies.act import ACTConfig, ACTModel, ACTPolicy
+from raven.policies.act import ACTModel, ACTPolicy
 from raven.policies.act.closed_loop import ensemble
 from raven.policies.act.model import sine_positions_2d
 from raven.synthetic import write_synthetic_dataset

@@ -14,8 +14,6 @@ Everything here is exact for every element of C_N: no pixel grid is involved.
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import torch
 from escnn import gspaces
 from escnn import nn as enn

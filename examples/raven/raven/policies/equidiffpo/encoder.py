@@ -20,8 +20,6 @@ another's bases.
 
 from __future__ import annotations
 
-from typing import Sequence
-
 import torch
 from escnn import gspaces
 from escnn import nn as enn

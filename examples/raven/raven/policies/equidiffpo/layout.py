@@ -26,7 +26,7 @@ from escnn import nn as enn
 from escnn.group import cyclic_group
 from torch import Tensor
 
-__all__ = ["ActionLayout", "absolute_layout", "relative_layout", "proprio_field_type", "proprio_features"]
+__all__ = ["ActionLayout", "absolute_layout", "relative_layout", "proprio_field_type", "proprio_features", "cyclic_gspace"]
 
 
 @dataclass(frozen=True)
