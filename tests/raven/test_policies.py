@@ -137,3 +137,25 @@ def test_checkpoints_record_their_policy(tmp_path):
     check_checkpoint_policy(tmp_path, None)
     with pytest.raises(ValueError, match="--policy: expected a checkpoint of 'raven', but .* holds one of 'bc'"):
         check_checkpoint_policy(tmp_path, "raven")
+
+
+def _script(name):
+    import importlib.util
+
+    spec = importlib.util.spec_from_file_location(f"raven_script_{name}_policies", ROOT / "examples" / "raven" / f"{name}.py")
+    module = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(module)
+    return module
+
+
+def test_eval_and_deploy_check_the_checkpoints_policy(tmp_path):
+    cfg = preset("cpu-small", policy="bc")
+    cfg.model.cameras, cfg.model.camera_models, cfg.model.robots, cfg.model.gripper_dims = ("front",), ("pinhole",), ("robot0",), (2,)
+    save_model(tmp_path, build_model(cfg).state_dict(), cfg)
+    settings, _ = _script("eval").parse_args(["--checkpoint", str(tmp_path), "--policy", "bc"])
+    assert settings.checkpoint == str(tmp_path)
+    with pytest.raises(ValueError, match="expected a checkpoint of 'raven'"):
+        _script("eval").parse_args(["--checkpoint", str(tmp_path), "--policy", "raven"])
+    with pytest.raises(ValueError, match="expected a checkpoint of 'diffpo'"):
+        _script("deploy").main(["--checkpoint", str(tmp_path), "--config",
+                                str(ROOT / "examples" / "raven" / "configs" / "ur5_sim.yaml"), "--policy", "diffpo"])
