@@ -72,7 +72,7 @@ run() {  # run LIMIT_S TITLE CMD...: one benchmark, its output appended, its exi
 if [[ $DRY == 1 ]]; then
   run 120 "GTA attention (dry run)" "$PY" benchmarks/gta_attention.py --sizes 16 --batch 2 --repeats 1 --warmup 0 \
     --feature-type 8s+8v+8p --heads 2 --decoder-steps 1 --decoder-layers 1
-  run 240 "RAVEN speed (dry run)" "$PY" benchmarks/raven_speed.py --device cpu --paper-batch 1 --repeats 1 \
+  run 240 "RAVEN speed (dry run)" "$PY" benchmarks/raven_speed.py --device cpu --presets cpu-small --repeats 3 \
     --skip-memory --threads 1
   run 120 "training speed, paper preset (dry run)" "$PY" benchmarks/train_speed.py --preset cpu-small --batch-size 2 \
     --steps 1 --warmup 0 --device cpu

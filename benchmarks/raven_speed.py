@@ -86,8 +86,10 @@ def legacy_layer_norm():
         GeometricLayerNorm._normalize = new
 
 
-def interleaved(fns: dict, repeats: int, warmup: int, device: torch.device) -> dict:
-    """Median seconds per call of each function, the calls interleaved (a shared machine's load hits all alike)."""
+def interleaved(fns: dict, repeats: int, warmup: int, device: torch.device, cpu_time: bool = False) -> dict:
+    """Median seconds per call of each function, the calls interleaved (a shared machine's load hits all alike);
+    with ``cpu_time``, this process's CPU seconds (one thread: what other jobs on the machine do not inflate)."""
+    clock = time.process_time if cpu_time else time.perf_counter
     for fn in fns.values():
         for _ in range(warmup):
             fn()
@@ -95,10 +97,10 @@ def interleaved(fns: dict, repeats: int, warmup: int, device: torch.device) -> d
     for _ in range(repeats):
         for k, fn in fns.items():
             _sync(device)
-            t = time.perf_counter()
+            t = clock()
             fn()
             _sync(device)
-            times[k].append(time.perf_counter() - t)
+            times[k].append(clock() - t)
     return {k: statistics.median(v) for k, v in times.items()}
 
 
@@ -156,7 +158,9 @@ def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.dev
             with legacy_layer_norm():
                 model.sample(obs)
 
-        versus = interleaved({"new": lambda: model.sample(obs), "old": legacy_chunk}, repeats, 2, device)
+        one_thread_cpu = device.type == "cpu" and torch.get_num_threads() == 1
+        versus = interleaved({"new": lambda: model.sample(obs), "old": legacy_chunk}, repeats, 2, device,
+                             cpu_time=one_thread_cpu)
         cpu_chunk = cpu_nocache = None
         if device.type == "cpu" and torch.get_num_threads() == 1:
             cpu_chunk = median_time(lambda: model.sample(obs), repeats, 0, device, cpu_time=True)
@@ -235,7 +239,8 @@ def main(argv: list[str] | None = None) -> None:
         print(f"{r['preset']:10} {r['params']:10.2f} {r['batch']:5d} {r['train']:14.3f} {1e3 * r['chunk']:10.1f} "
               f"{1e3 * r['nocache']:13.1f} {r['chunk'] / r['nocache']:15.2f} "
               f"{1e3 * r['backbone']:13.1f} {r['chunk'] / r['backbone']:14.2f}")
-    print(f"\n{'preset':10} {'chunk, norm of 2026-12-17 (ms)':>31} {'chunk, fused norm (ms)':>22} {'new/old':>8}")
+    kind = "CPU time" if device.type == "cpu" and torch.get_num_threads() == 1 else "wall"
+    print(f"\n{'preset':10} {'chunk, norm of 2026-12-17 (ms)':>31} {'chunk, fused norm (ms)':>22} {'new/old':>8}  ({kind})")
     for r in rows:
         print(f"{r['preset']:10} {1e3 * r['norm_old']:31.1f} {1e3 * r['norm_new']:22.1f} {r['norm_new'] / r['norm_old']:8.2f}")
     if any(r["onnx"] for r in rows):
@@ -246,7 +251,7 @@ def main(argv: list[str] | None = None) -> None:
             if o:
                 print(f"{r['preset']:10} {o['export_s']:10.1f} {o['max_abs_diff']:18.2e} {1e3 * o['eager']:10.1f} "
                       f"{1e3 * o['onnx']:16.1f} {o['onnx'] / o['eager']:10.2f}")
-    if device.type == "cpu" and paper_batch < 64:
+    if device.type == "cpu" and paper_batch < 64 and any(r["preset"] == "paper" for r in rows):
         print(f"(paper preset trained at batch {paper_batch} here, not the paper's 64: a GPU job)")
     for r in rows:
         if r["cpu_chunk"] is not None:
