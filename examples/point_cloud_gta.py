@@ -12,6 +12,13 @@ for cones in any pose. The script trains briefly on upright cones, evaluates on 
 randomly moved cones, and checks equivariance with :func:`geotok.testing.assert_equivariant`::
 
     PYTHONPATH=. python examples/point_cloud_gta.py --steps 300
+    PYTHONPATH=. python examples/point_cloud_gta.py --model e3nn      # with an e3nn head
+    PYTHONPATH=. python examples/point_cloud_gta.py --model plain     # the non-equivariant PointNet
+
+``--model plain`` is the starting point of the tutorial ``docs/tutorials/equivariant_point_cloud.rst``
+(a PointNet on raw coordinates, which fails on moved cones); ``--model e3nn`` replaces the last
+steps by an e3nn equivariant block on the tokens' world-frame features
+(:class:`geotok.interop.e3nn.E3nnTokenLayer`) before the pool.
 """
 
 from __future__ import annotations
@@ -25,7 +32,7 @@ from torch import Tensor, nn
 from geotok.features import FeatureType
 from geotok.groups import SE3
 from geotok.nn import GeometricTransformerEncoder, GlobalPool
-from geotok.testing import assert_equivariant, rotate_vectors, transform_points
+from geotok.testing import check_equivariance, rotate_vectors, transform_points
 from geotok.tokens import GeometricTokens
 
 # ----------------------------------------------------------------------------------------------
@@ -99,17 +106,59 @@ class PatchTokenizer(nn.Module):
         return GeometricTokens(features, frames, self.feature_type)
 
 
-class PointCloudGTA(nn.Module):
-    """Tokenizer -> GTA encoder -> global pool -> (point ``(B, 3)``, vector ``(B, 3)``) in the world frame."""
+class PlainPointNet(nn.Module):
+    """The non-equivariant starting point: a PointNet on raw world coordinates -> (apex, axis)."""
 
-    def __init__(self, feature_type: FeatureType = FeatureType(32, 8, 8), num_layers: int = 2, num_heads: int = 4):
+    def __init__(self, hidden: int = 128):
         super().__init__()
-        self.tokenizer = PatchTokenizer(feature_type)
-        self.encoder = GeometricTransformerEncoder(feature_type, num_layers, num_heads)
-        self.pool = GlobalPool(feature_type, return_parts=True)
+        self.point_mlp = nn.Sequential(nn.Linear(3, hidden), nn.GELU(), nn.Linear(hidden, hidden), nn.GELU())
+        self.head = nn.Linear(hidden, 6)
 
     def forward(self, points: Tensor) -> tuple[Tensor, Tensor]:
-        parts = self.pool(self.encoder(self.tokenizer(points)))
+        out = self.head(self.point_mlp(points).amax(dim=-2))
+        return out[..., :3], out[..., 3:]
+
+
+def e3nn_head(feature_type: FeatureType, out_type: FeatureType) -> nn.Module:
+    """An e3nn block on world-frame token features: Linear -> Gate -> Linear (SO(3)-equivariant).
+
+    Wrapped by :class:`~geotok.interop.e3nn.E3nnTokenLayer`, which moves the tokens' features to
+    the world (points relative to the tokens' mean origin) and back, it is SE(3)-equivariant.
+    """
+    from e3nn import nn as e3nn_nn, o3
+
+    from geotok.interop.e3nn import E3nnTokenLayer, irreps_from_feature_type
+
+    gate = e3nn_nn.Gate("16x0e", [torch.nn.functional.silu], "8x0e", [torch.sigmoid], "8x1o")
+    block = nn.Sequential(
+        o3.Linear(irreps_from_feature_type(feature_type), gate.irreps_in),
+        gate,
+        o3.Linear(gate.irreps_out, irreps_from_feature_type(out_type)),
+    )
+    return E3nnTokenLayer(block, feature_type, out_type)
+
+
+class PointCloudGTA(nn.Module):
+    """Tokenizer -> GTA encoder -> [e3nn head] -> global pool -> (point ``(B, 3)``, vector ``(B, 3)``) in the world frame.
+
+    With ``head="e3nn"`` an e3nn block maps every token to one vector and one point (world frame)
+    before the pool; with ``head="pool"`` the pool reads the encoder's first vector and point.
+    """
+
+    def __init__(
+        self, feature_type: FeatureType = FeatureType(32, 8, 8), num_layers: int = 2, num_heads: int = 4, head: str = "pool"
+    ):
+        super().__init__()
+        if head not in ("pool", "e3nn"):
+            raise ValueError(f"head: expected 'pool' or 'e3nn', got {head!r}")
+        self.tokenizer = PatchTokenizer(feature_type)
+        self.encoder = GeometricTransformerEncoder(feature_type, num_layers, num_heads)
+        out_type = FeatureType(vectors=1, points=1) if head == "e3nn" else feature_type
+        self.head = e3nn_head(feature_type, out_type) if head == "e3nn" else nn.Identity()
+        self.pool = GlobalPool(out_type, return_parts=True)
+
+    def forward(self, points: Tensor) -> tuple[Tensor, Tensor]:
+        parts = self.pool(self.head(self.encoder(self.tokenizer(points))))
         return parts.points[..., 0, :], parts.vectors[..., 0, :]
 
 
@@ -137,7 +186,7 @@ def make_cones(batch: int, num_points: int, generator: torch.Generator, moved: b
     return points.to(dtype), apex.to(dtype), axis.to(dtype)
 
 
-def loss_fn(model: PointCloudGTA, points: Tensor, apex: Tensor, axis: Tensor) -> Tensor:
+def loss_fn(model: nn.Module, points: Tensor, apex: Tensor, axis: Tensor) -> Tensor:
     pred_apex, pred_axis = model(points)
     return (pred_apex - apex).square().sum(-1).mean() + (pred_axis - axis).square().sum(-1).mean()
 
@@ -148,11 +197,13 @@ def main() -> None:
     parser.add_argument("--batch", type=int, default=16)
     parser.add_argument("--points", type=int, default=256)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--model", choices=["gta", "e3nn", "plain"], default="gta",
+                        help="gta: geotok layers; e3nn: geotok layers with an e3nn head; plain: a non-equivariant PointNet")
     args = parser.parse_args()
 
     torch.manual_seed(args.seed)
     gen = torch.Generator().manual_seed(args.seed)
-    model = PointCloudGTA()
+    model = PlainPointNet() if args.model == "plain" else PointCloudGTA(head="e3nn" if args.model == "e3nn" else "pool")
     opt = torch.optim.AdamW(model.parameters(), lr=2e-3)
     for step in range(args.steps):
         loss = loss_fn(model, *make_cones(args.batch, args.points, gen, moved=False))  # upright cones only
@@ -170,10 +221,11 @@ def main() -> None:
 
     # the equivariance check: move the input cloud by g, the apex moves by g and the axis rotates
     points, _, _ = make_cones(4, args.points, gen, moved=True, dtype=torch.float64)
-    report = assert_equivariant(
+    report = check_equivariance(
         model.double(), (points,), transform_points, (transform_points, rotate_vectors), n_samples=3
     )
-    print(f"equivariance check passed: max abs error {report.max_abs_error:.2e} over {report.n_samples} random g")
+    print(f"equivariance check {'passed' if report.passed else 'FAILED'}: max abs error {report.max_abs_error:.2e} "
+          f"over {report.n_samples} random g")
 
 
 if __name__ == "__main__":

@@ -110,8 +110,11 @@ class FeatureType:
         object.__setattr__(self, "vectors", _check_count(self.vectors, "vectors"))
         object.__setattr__(self, "points", _check_count(self.points, "points"))
         object.__setattr__(self, "irreps", _normalize_irreps(self.irreps))
-        if self.irreps:  # the Wigner-D constants, so that layers of this type compile without graph breaks
+        # built now rather than on first use inside a torch.compile trace (a graph break there):
+        # the representation and, for irreps, the Wigner-D constants
+        if self.irreps:
             prepare_wigner(max(l for l, _ in self.irreps))
+        self.representation  # noqa: B018 (fills the cached property)
 
     # -- string form ---------------------------------------------------------------------------
 

@@ -352,6 +352,22 @@ class GeometricTokens:
         mask = self.mask.to(device=features.device) if self.mask is not None else None
         return GeometricTokens(features, poses, self.feature_type, mask)
 
+    def mark_dynamic(self, *, batch: bool = False) -> "GeometricTokens":
+        """Mark the token axis (and with ``batch`` the batch axes) of every tensor dynamic for
+        :func:`torch.compile`, so a compiled function does not recompile for a new number of tokens.
+
+        Calls :func:`torch._dynamo.mark_dynamic` on the features, the poses' rotation and
+        translation and the mask (in place, on these tensors) and returns ``self``.
+        """
+        import torch._dynamo
+
+        nb = len(self.batch_shape)
+        axes = list(range(nb)) + [nb] if batch else [nb]
+        for t in (self.features, self.poses.rotation, self.poses.translation, self.mask):
+            if t is not None:
+                torch._dynamo.mark_dynamic(t, axes)
+        return self
+
     def detach(self) -> "GeometricTokens":
         """Detach features and poses from the autograd graph."""
         poses = SE3.unchecked(self.poses.rotation.detach(), self.poses.translation.detach())
