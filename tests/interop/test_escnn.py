@@ -85,30 +85,34 @@ class EscnnSandwich(torch.nn.Module):
 @pytest.fixture(scope="module")
 def sandwich():
     torch.manual_seed(0)
-    return EscnnSandwich(FeatureType(2, 1, 1, ((2, 1),)), FeatureType(1, 1, 1, ((2, 1),))).eval()
+    return EscnnSandwich(FeatureType(2, 1, 1, ((2, 1),)), FeatureType(1, 1, 1, ((2, 1),))).double().eval()
 
 
 @settings(max_examples=8, deadline=None)
-@given(tokens=gst.token_sets(FeatureType(2, 1, 1, ((2, 1),)), (2,), 3, mask=True), g=gst.global_elements())
+@given(tokens=gst.token_sets(FeatureType(2, 1, 1, ((2, 1),)), (2,), 3, mask=True, far=True), g=gst.global_elements())
 def test_escnn_sandwich_is_se3_equivariant(sandwich, tokens, g):
-    """escnn computes in float32: tolerance of float32 (the inputs are cast; no far-away scenes, whose float32
-    points lose digits)."""
-    tokens32 = tokens.to(dtype=torch.float32)
-    out = sandwich(tokens32)
+    """In float64 (the escnn modules cast with .double()), with the float64 tolerance."""
+    out = sandwich(tokens)
     assert out.feature_type == sandwich.ft_out
-    assert_equivariant(sandwich, (tokens32,), g=g)
+    assert_equivariant(sandwich, (tokens,), g=g)
 
 
-def test_escnn_sandwich_breaks_without_basis_change(sandwich, monkeypatch):
-    """Not vacuous: skipping the basis change (treating geotok's (x, y, z) as escnn's (y, z, x)) fails."""
+def test_basis_change_is_needed(monkeypatch):
+    """Not vacuous: without the basis change (geotok's (x, y, z) read as escnn's (y, z, x)) the escnn
+    tensor of moved tokens is not escnn's transform of the tensor. (An MLP of escnn Linear layers and
+    norm nonlinearities would not notice: its degree-preserving maps commute with any basis.)"""
     monkeypatch.setattr(ies, "_change_basis", lambda x, ft, to_escnn: x)
-    gen = torch.Generator().manual_seed(3)
-    ft = sandwich.ft_in
     from geotok.groups import SE3
 
-    tokens = GeometricTokens(torch.randn(2, 3, ft.dim, generator=gen), SE3.random((2, 3), generator=gen), ft)
-    with pytest.raises(AssertionError, match="not equivariant"):
-        assert_equivariant(sandwich, (tokens,))
+    gen = torch.Generator().manual_seed(3)
+    ft = FeatureType(1, 2, 1, ((2, 1),))
+    tokens = GeometricTokens(torch.randn(2, 3, ft.dim, generator=gen, dtype=torch.float64),
+                             SE3.random((2, 3), generator=gen, dtype=torch.float64), ft)
+    g = SE3.random((), generator=gen, dtype=torch.float64)
+    gt, _ = ies.tokens_to_escnn(tokens)
+    moved, _ = ies.tokens_to_escnn(tokens.transform(g))
+    want = gt.type.transform(gt.tensor, ies.escnn_element(g.rotation, gt.type.gspace))
+    assert (moved.tensor - want).abs().max() > 1e-2
 
 
 def test_errors_name_the_argument():
