@@ -80,6 +80,8 @@ class FlowConfig:
     rotation_weight: float = 10.0  # loss weight of the 6D rotation part
     gripper_weight: float = 1.0  # loss weight of the gripper part
     mask_padded_actions: bool = False  # Diffusion Policy trains on the repeated border actions too
+    # (noise, time) pairs drawn per observation in training; the encoder runs once for all of them
+    samples_per_observation: int = 1
 
 
 @dataclass

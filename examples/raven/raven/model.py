@@ -124,11 +124,17 @@ class RavenModel(nn.Module):
         obs = batch["obs"]
         x1 = self.normalizer.normalize_actions(self.relative_actions(obs, batch["action"]))
         scene = self.encode(obs)
+        pose = self.current_eef_pose(obs)
+        k = self.config.flow.samples_per_observation
+        if k > 1:  # k (noise, time) draws per encoded observation: the encoder runs once for all of them
+            index = torch.arange(x1.shape[0], device=x1.device).repeat_interleave(k)
+            x1, scene, pose = x1[index], scene[index], pose[index]
         x_t, t, target = self.flow.training_pair(x1, generator=generator)
-        velocity = self.decoder(x_t, t, self.current_eef_pose(obs), scene)
-        err = (velocity - target) ** 2  # (B, A, Ta, 10)
+        velocity = self.decoder(x_t, t, pose, scene)
+        err = (velocity - target) ** 2  # (B k, A, Ta, 10)
         if self.config.flow.mask_padded_actions and "action_is_pad" in batch:
-            keep = (~batch["action_is_pad"]).to(err.dtype)[:, None, :, None]
+            pad = batch["action_is_pad"]
+            keep = (~(pad.repeat_interleave(k, 0) if k > 1 else pad)).to(err.dtype)[:, None, :, None]
             per_dim = (err * keep).sum((0, 1, 2)) / (keep.sum() * err.shape[1]).clamp_min(1)
         else:
             per_dim = err.mean((0, 1, 2))
