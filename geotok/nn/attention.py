@@ -245,6 +245,7 @@ class GTAttention(nn.Module):
         keys: GeometricTokens | GTAKeyCache | None = None,
         *,
         causal: bool = False,
+        causal_block: int = 1,
     ) -> GeometricTokens:
         """Attend from ``queries`` to ``keys`` (self-attention when ``keys`` is ``None``).
 
@@ -253,14 +254,21 @@ class GTAttention(nn.Module):
             keys: tokens ``(..., Nk)`` of ``key_type`` with the queries' batch shape, a
                 :class:`GTAKeyCache` from :meth:`precompute_keys`, or ``None``.
             causal: query ``i`` attends to keys ``0..i`` only (requires ``Nq == Nk``).
+            causal_block: with ``causal``, tokens form consecutive blocks of this size and query ``i``
+                attends to every key of its own block and of the blocks before it
+                (:func:`geotok.nn.functional.causal_visibility`); 1 is plain causal attention. For
+                ``A`` streams interleaved time-major (token ``k * A + a``), ``causal_block = A`` lets
+                all streams of a time step see each other, so the layer commutes with a
+                permutation of the streams.
 
         Returns:
             Tokens with the queries' poses and mask and ``output_type`` features. Outputs of masked
             queries and of queries that see no valid key are zero.
         """
         check_tokens(queries, "queries", self.query_type)
+        GF.check_causal_block(causal_block)
         if isinstance(keys, GTAKeyCache):
-            return self._forward_cached(queries, keys, causal)
+            return self._forward_cached(queries, keys, causal, causal_block)
         if keys is None:
             if self.key_type != self.query_type:
                 raise ValueError(
@@ -314,11 +322,14 @@ class GTAttention(nn.Module):
             query_mask=mq,
             key_mask=mk,
             causal=causal,
+            causal_block=causal_block,
             dropout_p=self.dropout if self.training else 0.0,
         ).reshape(*lead, nq, self.output_type.dim)
         return queries.with_features(out, self.output_type)
 
-    def _forward_cached(self, queries: GeometricTokens, cache: GTAKeyCache, causal: bool) -> GeometricTokens:
+    def _forward_cached(
+        self, queries: GeometricTokens, cache: GTAKeyCache, causal: bool, causal_block: int = 1
+    ) -> GeometricTokens:
         cache.check(self)
         _check_keys_match(queries, cache, "a cache of ", causal)
         nq = queries.num_tokens
@@ -345,6 +356,7 @@ class GTAttention(nn.Module):
             distance_scale=self.log_distance_scale.to(queries.dtype).exp(),
             query_mask=None if queries.mask is None else queries.mask.reshape(bsz, nq),
             causal=causal,
+            causal_block=causal_block,
             dropout_p=self.dropout if self.training else 0.0,
             folded_keys=cache.folded,
         ).reshape(*lead, nq, self.output_type.dim)

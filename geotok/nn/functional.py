@@ -48,6 +48,7 @@ __all__ = [
     "pad_last",
     "folded_width",
     "masked_mean_translation",
+    "causal_visibility",
     "visible_rows",
     "attention_mask",
     "gta_attention",
@@ -297,23 +298,62 @@ def masked_mean_translation(translation: Tensor, mask: Tensor | None) -> Tensor:
     return total / count
 
 
-def visible_rows(key_mask: Tensor | None, causal: bool, num_queries: int) -> Tensor | None:
+def check_causal_block(causal_block: int) -> int:
+    """``causal_block`` as a positive int; ``ValueError`` naming it otherwise."""
+    if isinstance(causal_block, bool) or not isinstance(causal_block, int) or causal_block < 1:
+        raise ValueError(f"causal_block: expected a positive int, got {causal_block!r}")
+    return causal_block
+
+
+def causal_visibility(
+    num_queries: int, num_keys: int, causal_block: int = 1, *, device: torch.device | None = None
+) -> Tensor:
+    """The block-causal pattern: ``(Nq, Nk)`` bool, ``True`` where query ``i`` may see key ``j``.
+
+    Tokens are grouped in consecutive blocks of ``causal_block`` (``i // causal_block`` is the block of
+    token ``i``); a query sees every key of its own block and of the blocks before it. With
+    ``causal_block = 1`` this is the usual lower triangle (``j <= i``). A typical use: the action
+    tokens of ``A`` arms ordered time-major (``k * A + a``) with ``causal_block = A``, so every arm
+    sees every arm's step ``k`` and the attention is symmetric under a permutation of the arms.
+    """
+    check_causal_block(causal_block)
+    qb = torch.arange(num_queries, device=device) // causal_block
+    kb = torch.arange(num_keys, device=device) // causal_block
+    return qb[:, None] >= kb[None, :]
+
+
+def visible_rows(
+    key_mask: Tensor | None, causal: bool, num_queries: int, causal_block: int = 1
+) -> Tensor | None:
     """Which queries see at least one key: ``(..., Nq)`` bool, or ``None`` when all do.
 
     Args:
         key_mask: ``(..., Nk)`` bool (``True`` = valid) or ``None``.
-        causal: query ``i`` sees keys ``0..i`` (requires ``Nq == Nk``).
+        causal: query ``i`` sees the keys of its block and the blocks before (requires ``Nq == Nk``).
         num_queries: ``Nq``.
+        causal_block: block size of the causal pattern (see :func:`causal_visibility`).
     """
     if key_mask is None:
         return None
     if causal:
-        return key_mask.cumsum(dim=-1) > 0
+        seen = key_mask.cumsum(dim=-1) > 0  # (..., Nk): some valid key at or before j
+        if causal_block == 1:
+            return seen
+        nk = key_mask.shape[-1]
+        last = torch.clamp((torch.arange(num_queries, device=key_mask.device) // causal_block + 1) * causal_block - 1,
+                           max=max(nk - 1, 0))
+        return seen[..., last]
     return key_mask.any(dim=-1, keepdim=True).expand(*key_mask.shape[:-1], num_queries)
 
 
 def attention_mask(
-    key_mask: Tensor | None, causal: bool, num_queries: int, num_keys: int
+    key_mask: Tensor | None,
+    causal: bool,
+    num_queries: int,
+    num_keys: int,
+    causal_block: int = 1,
+    *,
+    device: torch.device | None = None,
 ) -> tuple[Tensor | None, bool]:
     """One boolean ``attn_mask`` for SDPA (``True`` = attend) and whether to pass ``is_causal``.
 
@@ -323,18 +363,25 @@ def attention_mask(
 
     Args:
         key_mask: ``(B, Nk)`` bool or ``None``.
-        causal: causal self-attention (``Nq == Nk``, query ``i`` sees keys ``<= i``).
+        causal: causal self-attention (``Nq == Nk``, query ``i`` sees the keys of its block and the
+            blocks before, see :func:`causal_visibility`).
+        causal_block: block size of the causal pattern (1: query ``i`` sees keys ``<= i``).
+        device: where to build the mask when ``key_mask`` is ``None`` (default: the CPU).
 
     Returns:
-        ``(mask, is_causal)`` with ``mask`` of shape ``(B, 1, 1, Nk)`` or ``(B, 1, Nq, Nk)`` or ``None``.
+        ``(mask, is_causal)`` with ``mask`` of shape ``(B, 1, 1, Nk)``, ``(1, 1, Nq, Nk)``,
+        ``(B, 1, Nq, Nk)`` or ``None``.
     """
+    check_causal_block(causal_block)
     if causal and num_queries != num_keys:
         raise ValueError(f"causal: expected as many queries as keys, got {num_queries} and {num_keys}")
     if key_mask is None:
+        if causal and causal_block > 1:
+            return causal_visibility(num_queries, num_keys, causal_block, device=device)[None, None], False
         return None, causal
     if causal:
-        tri = torch.ones(num_queries, num_keys, dtype=torch.bool, device=key_mask.device).tril()
-        mask = tri & key_mask[:, None, :]  # (B, Nq, Nk)
+        pattern = causal_visibility(num_queries, num_keys, causal_block, device=key_mask.device)
+        mask = pattern & key_mask[:, None, :]  # (B, Nq, Nk)
         empty = ~mask.any(dim=-1, keepdim=True)
         return (mask | empty)[:, None], False
     empty = ~key_mask.any(dim=-1, keepdim=True)
@@ -360,6 +407,7 @@ def gta_attention(
     distance_scale: Tensor | float = 1.0,
     key_mask: Tensor | None = None,
     causal: bool = False,
+    causal_block: int = 1,
     dropout_p: float = 0.0,
     scale: float | None = None,
     recenter: bool | None = None,
@@ -379,7 +427,9 @@ def gta_attention(
             or ``"dot"`` (dot product on global points: rotation-invariant only).
         distance_scale: ``gamma``, a scalar or one per head ``(H,)`` (``"distance"`` only).
         key_mask: ``(..., Nk)`` bool, ``True`` = valid key.
-        causal: query ``i`` attends to keys ``0..i`` (needs ``Nq == Nk``).
+        causal: query ``i`` attends to keys ``0..i`` (needs ``Nq == Nk``); with ``causal_block > 1``
+            to the keys of its block and the blocks before (:func:`causal_visibility`).
+        causal_block: block size of the causal pattern (1 = plain causal).
         dropout_p: dropout on the attention weights (pass 0 at evaluation).
         scale: score scale, default ``1 / sqrt(dh)`` (padding does not change it).
         recenter: re-centre all global points on the mean valid key position before folding (a
@@ -454,7 +504,7 @@ def gta_attention(
         kf = torch.where(valid, kf, zero)
         vf = torch.where(valid, vf, zero)
 
-    attn_mask, is_causal = attention_mask(km, causal, nq, nk)
+    attn_mask, is_causal = attention_mask(km, causal, nq, nk, causal_block, device=qf.device)
     out = F.scaled_dot_product_attention(
         qf.transpose(1, 2),
         kf.transpose(1, 2),
@@ -466,7 +516,7 @@ def gta_attention(
     )  # (b, H, nq, width)
     out = out.transpose(1, 2)[..., :dh].reshape(b * nq, heads, dh)
     out = _transform(out, flat_rq, flat_tq, head_type, wq, True).reshape(b, nq, heads, dh)
-    rows = visible_rows(km, causal, nq)
+    rows = visible_rows(km, causal, nq, causal_block)
     if rows is not None:
         out = torch.where(rows[:, :, None, None], out, torch.zeros((), dtype=out.dtype, device=out.device))
     return out.reshape(*lead, nq, heads, dh)
@@ -757,6 +807,7 @@ def gta_multi_head_attention(
     query_mask: Tensor | None = None,
     key_mask: Tensor | None = None,
     causal: bool = False,
+    causal_block: int = 1,
     dropout_p: float = 0.0,
     folded_keys: FoldedKeys | None = None,
 ) -> Tensor:
@@ -781,7 +832,7 @@ def gta_multi_head_attention(
         q_weight, k_weight, v_weight: ``(H*dh, C)`` projections, rows laid out ``(H, dh)``; biases ``(H*dh,)``
             (``k_*`` and ``v_*`` are unused with ``folded_keys``).
         out_weight: ``(C_out, H*dh)``, columns laid out ``(H, dh)``; out_bias ``(C_out,)``.
-        point_similarity, distance_scale, key_mask, causal, dropout_p: as in :func:`gta_attention`.
+        point_similarity, distance_scale, key_mask, causal, causal_block, dropout_p: as in :func:`gta_attention`.
         query_mask: ``(B, Nq)`` bool; outputs of masked queries are zero, their features and poses
             may hold anything.
         folded_keys: keys and values prepared by :func:`gta_fold_keys` (cross-attention; then
@@ -860,7 +911,7 @@ def gta_multi_head_attention(
         raise ValueError(f"causal: expected as many queries as keys, got {nq} and {nk}")
     qf = _fold_query_parts(q_parts, p_kind, gamma, width).view(b, nq, heads, width).transpose(1, 2)
 
-    attn_mask, is_causal = attention_mask(key_mask, causal, nq, nk)
+    attn_mask, is_causal = attention_mask(key_mask, causal, nq, nk, causal_block, device=qf.device)
     o = F.scaled_dot_product_attention(
         qf, kf, vf, attn_mask=attn_mask, dropout_p=dropout_p, is_causal=is_causal, scale=1.0 / math.sqrt(dh)
     )  # (B, H, Nq, width)
@@ -874,7 +925,7 @@ def gta_multi_head_attention(
         local.append(ok)
     o_local = local[0] if len(local) == 1 else torch.cat(local, dim=-1)  # (M, H, dh): per-head layout again
     out = F.linear(o_local.reshape(b, nq, heads * dh), out_weight, out_bias)
-    rows = visible_rows(key_mask, causal, nq)
+    rows = visible_rows(key_mask, causal, nq, causal_block)
     if query_mask is not None:
         rows = query_mask if rows is None else rows & query_mask
     if rows is not None:

@@ -129,10 +129,14 @@ class GeometricTransformerEncoderLayer(nn.Module):
         """Declared output type (the input type)."""
         return self.feature_type
 
-    def forward(self, tokens: GeometricTokens, *, causal: bool = False) -> GeometricTokens:
-        """Tokens ``(..., N)`` -> tokens ``(..., N)`` with the same poses and mask."""
+    def forward(self, tokens: GeometricTokens, *, causal: bool = False, causal_block: int = 1) -> GeometricTokens:
+        """Tokens ``(..., N)`` -> tokens ``(..., N)`` with the same poses and mask.
+
+        ``causal`` and ``causal_block`` are those of :meth:`GTAttention.forward`.
+        """
         check_tokens(tokens, "tokens", self.feature_type)
-        x = tokens.features + self.dropout(self.self_attn(self.norm1(tokens), causal=causal).features)
+        attended = self.self_attn(self.norm1(tokens), causal=causal, causal_block=causal_block)
+        x = tokens.features + self.dropout(attended.features)
         h = tokens.with_features(x)
         x = x + self.dropout(self.ffn(self.norm2(h)).features)
         return tokens.with_features(x)
@@ -202,11 +206,11 @@ class GeometricTransformerEncoder(nn.Module):
         """Declared output type (the input type)."""
         return self.feature_type
 
-    def forward(self, tokens: GeometricTokens, *, causal: bool = False) -> GeometricTokens:
-        """Run all blocks (``causal`` applies to every self-attention)."""
+    def forward(self, tokens: GeometricTokens, *, causal: bool = False, causal_block: int = 1) -> GeometricTokens:
+        """Run all blocks (``causal`` and ``causal_block`` apply to every self-attention)."""
         check_tokens(tokens, "tokens", self.feature_type)
         for layer in self.layers:
-            tokens = layer(tokens, causal=causal)
+            tokens = layer(tokens, causal=causal, causal_block=causal_block)
         return self.norm(tokens)
 
 
@@ -280,7 +284,12 @@ class GeometricTransformerDecoderLayer(nn.Module):
         return self.feature_type
 
     def forward(
-        self, tokens: GeometricTokens, memory: GeometricTokens | GTAKeyCache, *, causal: bool | None = None
+        self,
+        tokens: GeometricTokens,
+        memory: GeometricTokens | GTAKeyCache,
+        *,
+        causal: bool | None = None,
+        causal_block: int = 1,
     ) -> GeometricTokens:
         """Tokens ``(..., N)`` attending to memory ``(..., M)`` -> tokens ``(..., N)``.
 
@@ -289,11 +298,15 @@ class GeometricTransformerDecoderLayer(nn.Module):
             memory: memory tokens of ``memory_type`` with the same batch shape, or their cache
                 from :meth:`prepare_memory`.
             causal: override the constructor's ``causal``.
+            causal_block: block size of the causal self-attention (see :meth:`GTAttention.forward`):
+                with ``A`` streams interleaved time-major, ``A`` lets every stream see all streams'
+                current step.
         """
         check_tokens(tokens, "tokens", self.feature_type)
         _check_memory(memory, self.memory_type)
         causal = self.causal if causal is None else bool(causal)
-        x = tokens.features + self.dropout(self.self_attn(self.norm1(tokens), causal=causal).features)
+        attended = self.self_attn(self.norm1(tokens), causal=causal, causal_block=causal_block)
+        x = tokens.features + self.dropout(attended.features)
         h = tokens.with_features(x)
         x = x + self.dropout(self.cross_attn(self.norm2(h), memory).features)
         h = tokens.with_features(x)
@@ -397,6 +410,7 @@ class GeometricTransformerDecoder(nn.Module):
         memory: GeometricTokens | DecoderMemoryCache,
         *,
         causal: bool | None = None,
+        causal_block: int = 1,
     ) -> GeometricTokens:
         """Run all blocks against ``memory`` (``causal`` overrides the constructor's default).
 
@@ -405,6 +419,7 @@ class GeometricTransformerDecoder(nn.Module):
             memory: memory tokens ``(..., M)`` of ``memory_type``, or their
                 :class:`DecoderMemoryCache` from :meth:`prepare_memory`.
             causal: override the constructor's ``causal``.
+            causal_block: block size of the causal self-attention of every block.
         """
         check_tokens(tokens, "tokens", self.feature_type)
         if isinstance(memory, DecoderMemoryCache):
@@ -415,5 +430,5 @@ class GeometricTransformerDecoder(nn.Module):
             check_tokens(memory, "memory", self.memory_type)
             per_layer = [memory] * len(self.layers)
         for layer, mem in zip(self.layers, per_layer):
-            tokens = layer(tokens, mem, causal=causal)
+            tokens = layer(tokens, mem, causal=causal, causal_block=causal_block)
         return self.norm(tokens)

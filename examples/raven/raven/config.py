@@ -62,6 +62,7 @@ class ModelConfig:
     crop_size: int = 76  # square crop of every frame (random at training, centre at evaluation); intrinsics follow
     time_embedding_dim: int = 64  # RAVEN: width of the flow-time embedding
     time_embedding_scale: float = 20.0  # RAVEN: flow time scaled by this before its sinusoidal embedding
+    decoder_self_attention: str = "block-causal"  # RAVEN: action tokens' mask: block-causal (all arms of a step see each other) | causal | full
     cameras: tuple[str, ...] = ()  # data description, filled from the dataset: camera names
     camera_models: tuple[str, ...] = ()  # data description: camera model per camera (pinhole | fisheye)
     robots: tuple[str, ...] = ()  # data description: arm names

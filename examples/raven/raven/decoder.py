@@ -8,9 +8,12 @@ For every arm ``a`` and action step ``k`` there is one *action token*:
   with scale 20, then an MLP), a learned per-step embedding and a learned per-arm embedding.
 
 The tokens are ordered time-major (``k * A + a``) and pass through a
-:class:`geotok.nn.GeometricTransformerDecoder`: causal self-attention among the action tokens
-(token ``k * A + a`` sees every arm's steps before ``k`` and, at step ``k``, the arms up to ``a``;
-with one arm simply the steps ``<= k``), cross-attention to the encoder's scene tokens, feed-forward.
+:class:`geotok.nn.GeometricTransformerDecoder`: block-causal self-attention among the action tokens
+(``self_attention="block-causal"``, the default: token ``k * A + a`` sees every arm's steps ``<= k``,
+so the decoder commutes with a permutation of the arms; with one arm simply the steps ``<= k``),
+cross-attention to the encoder's scene tokens, feed-forward. ``"causal"`` is the plain token-causal
+mask (arm ``a`` sees the arms before it at step ``k`` but not those after it: the decoder of
+checkpoints written before the block-causal mask), ``"full"`` lets every token see every token.
 A final linear map of each token's canonical features gives the velocity (10 numbers per arm
 and step), expressed in ``P_t``'s frame like the actions themselves. Because the inputs are
 relative (invariant) and the tokens are posed at ``P_t``, the velocity is invariant under a
@@ -35,7 +38,9 @@ from geotok.nn import DecoderMemoryCache, GeometricTransformerDecoder, Sinusoida
 
 from raven.actions import ACTION_DIM
 
-__all__ = ["RelativeActionDecoder", "DecoderContext"]
+__all__ = ["RelativeActionDecoder", "DecoderContext", "SELF_ATTENTION_MASKS"]
+
+SELF_ATTENTION_MASKS = ("block-causal", "causal", "full")
 
 
 @dataclass
@@ -69,6 +74,7 @@ class RelativeActionDecoder(nn.Module):
         time_embedding_dim: width of the sinusoidal embedding.
         time_embedding_scale: ``t`` is multiplied by this before the embedding (20).
         ffn_multiplier, dropout: of the transformer.
+        self_attention: ``"block-causal"`` (default), ``"causal"`` or ``"full"``, see the module notes.
     """
 
     def __init__(
@@ -83,8 +89,12 @@ class RelativeActionDecoder(nn.Module):
         time_embedding_scale: float = 20.0,
         ffn_multiplier: int = 2,
         dropout: float = 0.0,
+        self_attention: str = "block-causal",
     ) -> None:
         super().__init__()
+        if self_attention not in SELF_ATTENTION_MASKS:
+            raise ValueError(f"self_attention: expected one of {SELF_ATTENTION_MASKS}, got {self_attention!r}")
+        self.self_attention = self_attention
         self.feature_type = FeatureType.parse(feature_type) if isinstance(feature_type, str) else feature_type
         if num_arms < 1 or horizon < 1:
             raise ValueError(f"num_arms, horizon: expected positive integers, got {num_arms}, {horizon}")
@@ -162,7 +172,10 @@ class RelativeActionDecoder(nn.Module):
 
     def _decode(self, tokens: GeometricTokens, context: DecoderContext) -> GeometricTokens:
         memory = context.scene if context.memory is None else context.memory
-        return self.transformer(tokens, memory, causal=True)
+        if self.self_attention == "full":
+            return self.transformer(tokens, memory, causal=False)
+        block = self.num_arms if self.self_attention == "block-causal" else 1
+        return self.transformer(tokens, memory, causal=True, causal_block=block)
 
     def velocity(self, x_t: Tensor, t: Tensor, context: DecoderContext) -> Tensor:
         """Velocity ``(B, A, Ta, 10)`` for a prepared :class:`DecoderContext` (one flow step)."""

@@ -78,6 +78,7 @@ class RavenModel(nn.Module):
             time_embedding_scale=mc.time_embedding_scale,
             ffn_multiplier=mc.ffn_multiplier,
             dropout=mc.dropout,
+            self_attention=mc.decoder_self_attention,
         )
         self.flow = FlowMatching(fc.num_steps, fc.schedule, fc.exp_scale, fc.noise_scale)
         weights = torch.zeros(ACTION_DIM)

@@ -464,6 +464,8 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         run_dir.mkdir(parents=True, exist_ok=True)
         for stale in ckpt_root.glob(".step_*") if ckpt_root.is_dir() else []:  # left by a killed run
             shutil.rmtree(stale, ignore_errors=True)
+        for stale in ckpt_root.glob(".*.tmp") if ckpt_root.is_dir() else []:  # a killed atomic write (latest.json)
+            stale.unlink(missing_ok=True)
         atomic_write_bytes(run_dir / "config.json", cfg.to_json().encode())
         write_run_record(run_dir, cfg.to_dict(), fingerprint, step=step, status="running")
         if log is not None:
