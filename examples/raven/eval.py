@@ -43,6 +43,9 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalSettings, Path]:
     p.add_argument("--out", default=None, help="output directory (default: <checkpoint>/eval_<task>)")
     p.add_argument("--device", default="cpu")
     p.add_argument("--policy", default=None, help="the policy the checkpoint must hold (default: whichever it holds)")
+    p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
+                   help="inference setting to change, e.g. flow.sample_noise_scale=0 or model.n_action_steps=4 "
+                        "(repeatable; only settings the weights do not depend on)")
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     from raven.checkpoint import check_checkpoint_policy
@@ -65,6 +68,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalSettings, Path]:
         videos=a.videos,
         video_dir=str(out / "videos"),
         device=a.device,
+        overrides=tuple(a.overrides),
     )
     settings.progress = not a.no_progress  # type: ignore[attr-defined]
     return settings, out

@@ -20,14 +20,14 @@ import os
 import shutil
 import tempfile
 from pathlib import Path
-from typing import Callable, Mapping
+from typing import Callable, Mapping, Sequence
 
 import torch
 from torch import Tensor
 
 from raven.atomic import atomic_write_bytes
 from raven.atomic import fsync_dir as _fsync_dir
-from raven.config import Config
+from raven.config import Config, apply_overrides, parse_overrides
 from raven.errors import UserError
 
 __all__ = [
@@ -127,9 +127,25 @@ def save_model(directory: str | os.PathLike, state_dict: Mapping[str, Tensor], c
     atomic_write_bytes(directory / CONFIG_FILE, config.to_json().encode())
 
 
-def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", dtype: torch.dtype | None = None):
+#: config fields that may differ at inference from training (the weights do not depend on them)
+INFERENCE_OVERRIDES = (
+    "flow.num_steps", "flow.schedule", "flow.exp_scale", "flow.sample_noise_scale", "model.n_action_steps",
+)  # fmt: skip
+
+
+def load_model(
+    path: str | os.PathLike,
+    *,
+    device: str | torch.device = "cpu",
+    dtype: torch.dtype | None = None,
+    overrides: Sequence[str] = (),
+):
     """Rebuild the network of a checkpoint (or run) directory: the registered policy named by the config's
     ``policy`` (:mod:`raven.policies`; a config without one, written before there was a choice, is RAVEN's).
+
+    Args:
+        overrides: ``"section.field=value"`` changes of inference settings (sampling steps, start
+            noise, executed steps: :data:`INFERENCE_OVERRIDES`); others are refused by name.
 
     Returns:
         ``(model, config)``, the model in eval mode on ``device``.
@@ -145,6 +161,15 @@ def load_model(path: str | os.PathLike, *, device: str | torch.device = "cpu", d
         config = Config.from_json((ckpt / CONFIG_FILE).read_text(encoding="utf-8"))
     except (ValueError, TypeError, KeyError) as exc:  # UnicodeDecodeError and JSONDecodeError are ValueErrors
         raise UserError(f"{ckpt / CONFIG_FILE}: damaged or not a RAVEN config ({type(exc).__name__}: {exc})") from None
+    if overrides:
+        pairs = parse_overrides(list(overrides))
+        refused = [k for k, _ in pairs if k.replace("-", "_") not in INFERENCE_OVERRIDES]
+        if refused:
+            raise UserError(
+                f"overrides: {refused} change what the weights were trained for; at inference only "
+                f"{list(INFERENCE_OVERRIDES)} may be overridden"
+            )
+        apply_overrides(config, pairs)
     config.model.pretrained_backbone = None  # the checkpoint has the weights
     try:
         weights = load_file(str(ckpt / MODEL_FILE))
@@ -179,10 +204,12 @@ def check_checkpoint_policy(path: str | os.PathLike, policy: str | None) -> None
         raise ValueError(f"--policy: expected a checkpoint of {expected!r}, but {os.fspath(path)!r} holds one of {found!r}")
 
 
-def load_policy(path: str | os.PathLike, *, device: str | torch.device = "cpu", **policy_kwargs):
+def load_policy(
+    path: str | os.PathLike, *, device: str | torch.device = "cpu", overrides: Sequence[str] = (), **policy_kwargs
+):
     """A ready closed-loop policy (:class:`raven.policy.RavenPolicy`, or the policy's own wrapper) from a
-    checkpoint or run directory (newest checkpoint)."""
+    checkpoint or run directory (newest checkpoint), with optional inference ``overrides`` (see :func:`load_model`)."""
     from raven.policies import get_policy
 
-    model, config = load_model(path, device=device)
+    model, config = load_model(path, device=device, overrides=overrides)
     return get_policy(config.policy).closed_loop()(model, config, device=device, **policy_kwargs)

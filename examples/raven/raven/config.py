@@ -77,12 +77,12 @@ class FlowConfig:
     schedule: str = "exp"  # integration step schedule: exp | uniform
     exp_scale: float = 4.0  # scale of the exponential step schedule
     noise_scale: float = 1.0  # standard deviation of the initial noise
+    sample_noise_scale: float | None = None  # RAVEN: start-noise std at inference (None: noise_scale; 0: start from x0 = 0)
     translation_weight: float = 10.0  # loss weight of the translation part
     rotation_weight: float = 10.0  # loss weight of the 6D rotation part
     gripper_weight: float = 1.0  # loss weight of the gripper part
     mask_padded_actions: bool = False  # Diffusion Policy trains on the repeated border actions too
-    # (noise, time) pairs drawn per observation in training; the encoder runs once for all of them
-    samples_per_observation: int = 1
+    samples_per_observation: int = 1  # RAVEN: (noise, time) draws per observation in training; the encoder runs once for all
 
 
 @dataclass

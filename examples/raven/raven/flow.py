@@ -60,16 +60,27 @@ class FlowMatching:
         schedule: ``"exp"`` or ``"linear"`` step schedule.
         exp_scale: scale of the exponential schedule (4.0).
         noise_scale: standard deviation of the noise ``x0`` (1.0).
+        sample_noise_scale: standard deviation of the starting noise in :meth:`sample` (default
+            ``noise_scale``); smaller values sample closer to the mode of the learned distribution
+            (a "temperature"), ``0`` starts every trajectory from ``x0 = 0`` (deterministic).
     """
 
     def __init__(
-        self, num_steps: int = 10, schedule: str = "exp", exp_scale: float = 4.0, noise_scale: float = 1.0
+        self,
+        num_steps: int = 10,
+        schedule: str = "exp",
+        exp_scale: float = 4.0,
+        noise_scale: float = 1.0,
+        sample_noise_scale: float | None = None,
     ) -> None:
         time_schedule(num_steps, schedule, exp_scale)  # validates
         if not noise_scale > 0:
             raise ValueError(f"noise_scale: expected a positive number, got {noise_scale!r}")
+        if sample_noise_scale is not None and not sample_noise_scale >= 0:
+            raise ValueError(f"sample_noise_scale: expected a number >= 0 or None, got {sample_noise_scale!r}")
         self.num_steps, self.schedule, self.exp_scale = num_steps, schedule, float(exp_scale)
         self.noise_scale = float(noise_scale)
+        self.sample_noise_scale = self.noise_scale if sample_noise_scale is None else float(sample_noise_scale)
 
     # -- training ---------------------------------------------------------------------------------
     def sample_time(self, batch: int, *, like: Tensor, generator: torch.Generator | None = None) -> Tensor:
@@ -117,13 +128,14 @@ class FlowMatching:
         Args:
             velocity: ``v(x_t (B, ...), t (B,)) -> (B, ...)``.
             shape: shape of ``x`` when ``noise`` is not given.
-            noise: a fixed ``x0`` (already scaled: used as is); makes sampling deterministic.
+            noise: a fixed ``x0`` (already scaled: used as is); makes sampling deterministic. Without
+                it, ``x0 ~ N(0, sample_noise_scale^2 I)``.
             return_trajectory: also return the list of intermediate states (``K + 1`` of them).
         """
         if noise is None:
             if shape is None:
                 raise ValueError("shape: required when noise is not given")
-            x = self.noise_scale * torch.randn(shape, generator=generator, dtype=dtype, device=device)
+            x = self.sample_noise_scale * torch.randn(shape, generator=generator, dtype=dtype, device=device)
         else:
             if not isinstance(noise, Tensor):
                 raise TypeError(f"noise: expected a torch.Tensor, got {type(noise).__name__}")

@@ -7,7 +7,9 @@ Training (:meth:`RavenModel.compute_loss`, also ``forward``):
 2. the encoder turns the observation history into scene tokens;
 3. flow matching draws ``t ~ U[0, 1]`` and noise ``x0``, forms ``x_t = (1 - t) x0 + t x1`` and
    regresses the decoder's velocity onto ``x1 - x0`` with weights 10 (translation), 10 (rotation),
-   1 (gripper).
+   1 (gripper); with ``flow.samples_per_observation = k > 1`` it draws ``k`` pairs ``(x0, t)`` per
+   sample and the decoder runs on all of them against the one encoding (the encoder, which costs
+   most, runs once: the decoder's gradient gets ``k`` times the samples for a fraction of the step).
 
 Inference (:meth:`RavenModel.sample`): encode once, integrate the velocity field from noise in
 10 exponential steps, unnormalize: relative actions ``(B, A, Ta, 10)``;
@@ -51,6 +53,9 @@ class RavenModel(nn.Module):
             raise ValueError("config: model.cameras and model.robots must be set (train.py fills them from the dataset)")
         if not 1 <= mc.n_action_steps <= mc.horizon:
             raise ValueError(f"config: model.n_action_steps must be in [1, horizon={mc.horizon}], got {mc.n_action_steps}")
+        k = fc.samples_per_observation
+        if isinstance(k, bool) or not isinstance(k, int) or k < 1:
+            raise ValueError(f"config: flow.samples_per_observation must be a positive integer, got {k!r}")
         self.config = config
         self.robots = list(mc.robots)
         self.normalizer = Normalizer(mc.gripper_dims)
@@ -80,7 +85,7 @@ class RavenModel(nn.Module):
             dropout=mc.dropout,
             self_attention=mc.decoder_self_attention,
         )
-        self.flow = FlowMatching(fc.num_steps, fc.schedule, fc.exp_scale, fc.noise_scale)
+        self.flow = FlowMatching(fc.num_steps, fc.schedule, fc.exp_scale, fc.noise_scale, fc.sample_noise_scale)
         weights = torch.zeros(ACTION_DIM)
         weights[TRANSLATION], weights[ROTATION], weights[GRIPPER] = fc.translation_weight, fc.rotation_weight, fc.gripper_weight
         self.register_buffer("loss_weights", weights, persistent=False)

@@ -64,6 +64,7 @@ class EvalSettings:
     video_dir: str | None = None
     device: str = "cpu"
     policy_loader: str = "raven.eval.rollout:load_policy_from_checkpoint"
+    overrides: tuple[str, ...] = ()
 
 
 @dataclass
@@ -77,11 +78,12 @@ class EpisodeResult:
     extra: dict[str, Any] = field(default_factory=dict)
 
 
-def load_policy_from_checkpoint(path: str, device: str = "cpu") -> Any:
-    """Load RAVEN or the Diffusion Policy baseline, whichever the checkpoint's config names."""
+def load_policy_from_checkpoint(path: str, device: str = "cpu", overrides: tuple[str, ...] = ()) -> Any:
+    """Load RAVEN or the Diffusion Policy baseline, whichever the checkpoint's config names, with
+    inference ``overrides`` (see :data:`raven.checkpoint.INFERENCE_OVERRIDES`)."""
     from raven.checkpoint import load_policy
 
-    return load_policy(path, device=device)
+    return load_policy(path, device=device, overrides=overrides)
 
 
 def _resolve(spec: str) -> Callable[..., Any]:
@@ -183,7 +185,11 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
         import torch
 
         torch.set_num_threads(1)
-        policy = _resolve(settings.policy_loader)(settings.checkpoint, device=settings.device)
+        loader = _resolve(settings.policy_loader)
+        if settings.overrides:
+            policy = loader(settings.checkpoint, device=settings.device, overrides=tuple(settings.overrides))
+        else:
+            policy = loader(settings.checkpoint, device=settings.device)
         cameras = settings.cameras or _policy_cameras(policy)
         env = _make_env(settings, cameras)
         if settings.world_frame:
