@@ -95,3 +95,19 @@ def test_inference_overrides_apply_and_training_fields_are_refused(tmp_path):
     with pytest.raises(ValueError, match="model.feature_type"):
         load_model(tmp_path, overrides=["model.feature_type=4s+4v+4p"])
     assert "flow.sample_noise_scale" in INFERENCE_OVERRIDES
+
+
+def test_cached_frames_give_the_same_samples(tmp_path):
+    from raven.data import SequenceDataset
+    from raven.synthetic import write_synthetic_dataset
+
+    write_synthetic_dataset(tmp_path / "data", episodes=3, seed=0)
+    plain = SequenceDataset(tmp_path / "data", obs_steps=2, crop=None, train=False)
+    cached = SequenceDataset(tmp_path / "data", obs_steps=2, crop=None, train=False, cache_frames=True)
+    for index in (0, 5, len(plain) - 1, 5):
+        a, b = plain[index]["obs"]["cameras"], cached[index]["obs"]["cameras"]
+        for cam in a:
+            assert torch.equal(a[cam]["rgb"], b[cam]["rgb"])
+    assert cached._frame_cache  # frames were kept
+    _, val = cached.split(0.5, seed=0)
+    assert val.cache_frames

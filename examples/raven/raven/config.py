@@ -95,6 +95,7 @@ class DataConfig:
     max_episodes: int = 0  # 0 = all
     resize: int = 0  # > 0: resize frames to resize x resize before cropping (intrinsics follow)
     stats_samples: int = 4096  # samples used to estimate the normalization statistics
+    cache_frames: bool = False  # keep the frames in memory once read (a small dataset: most of the loading time saved)
 
 
 @dataclass

@@ -311,6 +311,7 @@ def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
         action_steps=cfg.model.horizon,
         crop=cfg.model.crop_size,
         resize=cfg.data.resize or None,
+        cache_frames=cfg.data.cache_frames,
     )
     full = SequenceDataset(cfg.data.dataset, train=True, **kwargs)
     if cfg.data.max_episodes and cfg.data.max_episodes < full.num_episodes:

@@ -86,6 +86,10 @@ class SequenceDataset(torch.utils.data.Dataset):
             (which ``DataLoader`` seeds differently in every worker). Inside a ``DataLoader`` worker a
             given generator is replaced, on first use, by one seeded with ``generator.initial_seed() +
             worker id``: otherwise every worker would inherit the same state and draw the same crops.
+        cache_frames: keep every frame read in memory: the first sample of an episode reads all of
+            its frames of a camera at once, later ones index that array (robomimic's
+            ``hdf5_cache_mode="all"``). Saves most of the loading time of a small dataset (30 Lift
+            demonstrations: ~160 MB); each DataLoader worker holds its own copy.
     """
 
     def __init__(
@@ -99,6 +103,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         resize: tuple[int, int] | int | None = None,
         cameras: Sequence[str] | None = None,
         generator: torch.Generator | None = None,
+        cache_frames: bool = False,
     ) -> None:
         super().__init__()
         if isinstance(source, EpisodeDataset):
@@ -117,6 +122,8 @@ class SequenceDataset(torch.utils.data.Dataset):
         self.train = bool(train)
         self.generator = generator
         self._worker_gen: tuple[int, torch.Generator] | None = None
+        self.cache_frames = bool(cache_frames)
+        self._frame_cache: dict[tuple[int, str], np.ndarray] = {}
         if len(ds) == 0:
             raise ValueError(f"source: the dataset at {str(ds.root)!r} has no episodes")
         if episodes is None:
@@ -213,7 +220,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         """(train, validation) datasets over a seeded split of this dataset's episodes (validation centre-crops)."""
         tr, va = split_episodes(len(self.episodes), val_fraction, seed)
         kw = dict(obs_steps=self.obs_steps, action_steps=self.action_steps, crop=self.crop, resize=self.resize,
-                  cameras=self.camera_names, generator=self.generator)
+                  cameras=self.camera_names, generator=self.generator, cache_frames=self.cache_frames)
         return (
             SequenceDataset(self.episodes_dataset, train=True, episodes=[self.episodes[i] for i in tr], **kw),
             SequenceDataset(self.episodes_dataset, train=False, episodes=[self.episodes[i] for i in va], **kw),
@@ -241,6 +248,15 @@ class SequenceDataset(torch.utils.data.Dataset):
             self._worker_gen = (info.id, gen)
         return self._worker_gen[1]
 
+    def _read_rgb(self, episode: int, camera: str, steps: np.ndarray) -> np.ndarray:
+        """``uint8[len(steps), H, W, 3]`` frames of one camera, through the in-memory cache when enabled."""
+        if not self.cache_frames:
+            return self.episodes_dataset.read_rgb(episode, camera, steps)
+        frames = self._frame_cache.get((episode, camera))
+        if frames is None:
+            frames = self._frame_cache[(episode, camera)] = self.episodes_dataset.read_rgb(episode, camera)
+        return frames[steps]
+
     def __getitem__(self, index: int) -> dict[str, Any]:
         n = len(self)
         if not -n <= index < n:
@@ -256,7 +272,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         ep = self.episodes[j]
         cameras = {}
         for c in self.camera_names:
-            frames = self.episodes_dataset.read_rgb(ep, c, obs_t)  # [To, H, W, 3]
+            frames = self._read_rgb(ep, c, obs_t)  # [To, H, W, 3]
             if self.resize is not None:
                 frames = resize_image(frames, self.resize)
             K = self._cam_params[c]["intrinsics"][off + obs_t]
