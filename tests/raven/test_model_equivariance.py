@@ -46,6 +46,7 @@ def tiny_config(num_arms: int = 1, cameras=("front", "wrist"), models=("pinhole"
     m.encoder_blocks, m.decoder_blocks = 1, 2
     m.time_embedding_dim, m.ffn_multiplier = 16, 2
     m.horizon, m.n_action_steps, m.crop_size = 6, 3, IMAGE
+    m.n_obs_steps = 2  # the paper's history (cpu-small has one step): the history path is tested too
     m.cameras, m.camera_models = tuple(cameras), tuple(models)
     m.robots = tuple(f"robot{i}" for i in range(num_arms))
     m.gripper_dims = tuple(2 for _ in range(num_arms))

@@ -117,7 +117,7 @@ def test_config_json_round_trip_and_overrides():
 # -- save -> load ---------------------------------------------------------------------------------
 def test_save_load_gives_identical_predictions(dataset, tmp_path):
     cfg = tiny_config(dataset, tmp_path)
-    ds = SequenceDataset(dataset, crop=36, train=False)
+    ds = SequenceDataset(dataset, crop=36, train=False, obs_steps=cfg.model.n_obs_steps)
     describe_dataset(cfg, ds)
     torch.manual_seed(0)
     model = RavenModel(cfg).eval()
@@ -144,9 +144,10 @@ def test_save_load_gives_identical_predictions(dataset, tmp_path):
 
 
 def untrained_checkpoint(dataset: Path, tmp_path: Path) -> Path:
-    """A tiny untrained RAVEN model with fitted normalization, saved to ``tmp_path / "ckpt"``."""
-    cfg = tiny_config(dataset, tmp_path)
-    ds = SequenceDataset(dataset, crop=36, train=False)
+    """A tiny untrained RAVEN model with fitted normalization and a two-step history (the paper's; cpu-small
+    has one), saved to ``tmp_path / "ckpt"``."""
+    cfg = tiny_config(dataset, tmp_path, "model.n_obs_steps=2")
+    ds = SequenceDataset(dataset, crop=36, train=False, obs_steps=2)
     describe_dataset(cfg, ds)
     model = RavenModel(cfg)
     fit_normalizer(model, ds)
@@ -252,8 +253,8 @@ def test_overfits_a_small_synthetic_dataset(dataset, tmp_path):
                       "--train.steps", "400", "--train.lr", "3e-3", "--train.warmup_steps", "20",
                       "--train.batch_size", "8", "--train.log_every", "50", "--train.checkpoint_every", "400",
                       "--train.val_every", "200", "--train.val_batches", "4", "--train.run_name", "overfit")
-    train_set = SequenceDataset(dataset, crop=36, train=True)
-    eval_set = SequenceDataset(dataset, crop=36, train=False)
+    train_set = SequenceDataset(dataset, crop=36, train=True, obs_steps=cfg.model.n_obs_steps)
+    eval_set = SequenceDataset(dataset, crop=36, train=False, obs_steps=cfg.model.n_obs_steps)
     run_dir = train(cfg, train_set=train_set, val_set=eval_set)
     rows = read_metrics(run_dir)
     val = [(int(r["step"]), float(r["val_loss"])) for r in rows if r["val_loss"]]

@@ -315,6 +315,9 @@ def _cpu_small() -> Config:
     cfg.model.decoder_blocks = 1  # ten decoder passes per chunk dominate CPU inference
     cfg.model.time_embedding_dim = 32
     cfg.model.ffn_multiplier = 2
+    cfg.model.n_obs_steps = 1  # half the images of two steps; on Lift as good (docs/raven/learning_speed.rst)
+    cfg.flow.samples_per_observation = 4  # four (noise, time) draws per encoding: the decoder learns ~2x faster
+    cfg.data.cache_frames = True
     cfg.train.batch_size = 32
     cfg.train.lr = 1e-3
     cfg.train.warmup_steps = 50
