@@ -132,3 +132,24 @@ def test_torchvision_source_is_guarded():
             load_torchvision_weights(resnet18_groupnorm(), "torchvision")
     else:  # pragma: no cover - torchvision is not installed here
         pytest.skip("torchvision installed: loading would download weights")
+
+
+@pytest.mark.parametrize("strides", [(1, 2, 2, 2), (2, 2, 2, 1), (2, 1, 2, 2)])
+def test_stage_strides_keep_the_feature_geometry(strides):
+    """Wherever the stage strides sit, the trunk's stride-2 convolutions give stride 16, offset 0."""
+    from raven.backbone import ResNetBackbone
+
+    net = ResNetBackbone((8, 8, 16, 16), (1, 1, 1, 1), strides=strides)
+    trunk = [net.conv1] + [getattr(net, f"layer{k}")[0].conv1 for k in (1, 2, 3, 4)]
+    stride, offset = conv_geometry(trunk)
+    geo = net.feature_geometry()
+    assert stride == (geo.stride, geo.stride) and offset == (geo.offset, geo.offset)
+    assert net(torch.rand(2, 3, 76, 76)).shape == (2, 16, 5, 5)
+
+
+@pytest.mark.parametrize("strides", [(1, 1, 2, 2), (2, 2, 2, 2), (3, 1, 1, 1), (1, 2, 2)])
+def test_bad_stage_strides_are_refused(strides):
+    from raven.backbone import ResNetBackbone
+
+    with pytest.raises(ValueError, match="strides"):
+        ResNetBackbone((8, 8, 16, 16), (1, 1, 1, 1), strides=strides)

@@ -15,6 +15,7 @@ stride 16, offset 0, reported by :meth:`ResNetBackbone.feature_geometry`.
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass
 from typing import Mapping, Sequence
@@ -95,6 +96,9 @@ class ResNetBackbone(nn.Module):
         widths: channels of the four stages (ResNet-18: ``(64, 128, 256, 512)``); the stem has
             ``widths[0]`` channels.
         blocks: BasicBlocks per stage (ResNet-18: ``(2, 2, 2, 2)``).
+        strides: stride of each stage's first block (ResNet-18: ``(1, 2, 2, 2)``), 1 or 2, with the
+            stem's stride 2 always 16 in all (so the feature geometry is the same); ``(2, 2, 2, 1)``
+            runs the first stage at a quarter of the pixels (the cheap CPU variant).
         normalize_input: subtract the ImageNet mean and divide by its std (what pretrained weights expect).
 
     Input: images ``(B, 3, H, W)``, float in [0, 1] (or uint8, converted). Output: ``(B, widths[-1], H', W')``
@@ -106,10 +110,15 @@ class ResNetBackbone(nn.Module):
         widths: Sequence[int] = (64, 128, 256, 512),
         blocks: Sequence[int] = (2, 2, 2, 2),
         *,
+        strides: Sequence[int] = (1, 2, 2, 2),
         normalize_input: bool = True,
     ) -> None:
         super().__init__()
         widths, blocks = tuple(int(w) for w in widths), tuple(int(b) for b in blocks)
+        strides = tuple(int(s) for s in strides)
+        if len(strides) != 4 or any(s not in (1, 2) for s in strides) or math.prod(strides) != 8:
+            raise ValueError(f"strides: expected 4 stage strides of 1 or 2 multiplying to 8 (16 with the stem), got {strides}")
+        self.strides = strides
         if len(widths) != 4 or any(w < 1 for w in widths):
             raise ValueError(f"widths: expected 4 positive channel counts, got {widths}")
         if len(blocks) != 4 or any(b < 1 for b in blocks):
@@ -123,7 +132,7 @@ class ResNetBackbone(nn.Module):
         self.relu = nn.ReLU(inplace=True)
         in_ch = widths[0]
         for k, (w, n) in enumerate(zip(widths, blocks)):
-            stage = [BasicBlock(in_ch, w, stride=1 if k == 0 else 2)]
+            stage = [BasicBlock(in_ch, w, stride=strides[k])]
             stage += [BasicBlock(w, w) for _ in range(n - 1)]
             setattr(self, f"layer{k + 1}", nn.Sequential(*stage))
             in_ch = w
@@ -248,10 +257,11 @@ def build_backbone(
     widths: Sequence[int] = (64, 128, 256, 512),
     blocks: Sequence[int] = (2, 2, 2, 2),
     pretrained: str | os.PathLike | None = None,
+    strides: Sequence[int] = (1, 2, 2, 2),
 ) -> ResNetBackbone:
     """A :class:`ResNetBackbone`, randomly initialised or loaded from ``pretrained`` (see
     :func:`load_torchvision_weights`)."""
-    backbone = ResNetBackbone(widths, blocks)
+    backbone = ResNetBackbone(widths, blocks, strides=strides)
     if pretrained:
         load_torchvision_weights(backbone, pretrained)
     return backbone

@@ -49,6 +49,7 @@ class ModelConfig:
 
     backbone_widths: tuple[int, ...] = (64, 128, 256, 512)  # ResNet stage widths (ResNet-18: 64,128,256,512)
     backbone_blocks: tuple[int, ...] = (2, 2, 2, 2)  # residual blocks per ResNet stage
+    backbone_strides: tuple[int, ...] = (1, 2, 2, 2)  # stride of each ResNet stage (16 in all with the stem); (2, 2, 2, 1): ~2x cheaper on a CPU
     pretrained_backbone: str | None = None  # path to torchvision-format weights, or "torchvision"
     feature_type: str = "64s+64v+64p"  # RAVEN: token features (scalars s, vectors v, points p per token)
     num_heads: int = 8  # RAVEN: attention heads

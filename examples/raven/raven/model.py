@@ -59,7 +59,7 @@ class RavenModel(nn.Module):
         self.config = config
         self.robots = list(mc.robots)
         self.normalizer = Normalizer(mc.gripper_dims)
-        backbone = build_backbone(mc.backbone_widths, mc.backbone_blocks, mc.pretrained_backbone)
+        backbone = build_backbone(mc.backbone_widths, mc.backbone_blocks, mc.pretrained_backbone, mc.backbone_strides)
         self.encoder = RavenEncoder(
             cameras=mc.cameras,
             camera_models=mc.camera_models,

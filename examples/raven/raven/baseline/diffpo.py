@@ -60,7 +60,8 @@ class DiffusionPolicyModel(nn.Module):
         self.horizon, self.n_obs_steps = mc.horizon, mc.n_obs_steps
         n_backbones = 1 if dc.share_backbone else len(self.cameras)
         self.backbones = nn.ModuleList(
-            [build_backbone(mc.backbone_widths, mc.backbone_blocks, mc.pretrained_backbone) for _ in range(n_backbones)]
+            [build_backbone(mc.backbone_widths, mc.backbone_blocks, mc.pretrained_backbone, mc.backbone_strides)
+             for _ in range(n_backbones)]
         )
         self.low_dim_size = sum(3 + 4 + g for g in mc.gripper_dims)
         cond_dim = mc.n_obs_steps * (len(self.cameras) * self.backbones[0].out_channels + self.low_dim_size)
