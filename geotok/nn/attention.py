@@ -73,6 +73,20 @@ class GTAKeyCache:
                 "call precompute_keys again"
             )
 
+    def index_batch(self, index: Tensor) -> "GTAKeyCache":
+        """The cache of the batch elements ``index`` of a cache with one batch axis (a 1-D index tensor,
+        repeats allowed): ``attn(queries[index], cache.index_batch(index))`` equals
+        ``attn(queries[index], keys[index])`` without projecting the repeated keys again."""
+        if len(self.batch_shape) != 1:
+            raise ValueError(f"index: expected a cache with one batch axis, got batch shape {tuple(self.batch_shape)}")
+        if index.ndim != 1:
+            raise ValueError(f"index: expected a 1-D index tensor, got shape {tuple(index.shape)}")
+        new = object.__new__(GTAKeyCache)
+        new.folded = self.folded.index_batch(index)
+        new.batch_shape = torch.Size((index.shape[0],))
+        new._owner_id, new._versions = self._owner_id, self._versions
+        return new
+
     def __repr__(self) -> str:
         return f"GTAKeyCache(batch_shape={tuple(self.batch_shape)}, num_tokens={self.num_tokens}, dtype={self.dtype})"
 

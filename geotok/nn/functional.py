@@ -611,6 +611,12 @@ class FoldedKeys:
         """The same keys cut from the autograd graph."""
         return FoldedKeys(self.key.detach(), self.value.detach(), self.mask, self.reference, self.point_similarity)
 
+    def index_batch(self, index: Tensor) -> "FoldedKeys":
+        """The keys of the batch elements ``index`` (a 1-D index tensor; repeats allowed), e.g. the keys of
+        one memory repeated for several queries per element (gradients flow back to the originals)."""
+        pick = lambda x: None if x is None else x[index]  # noqa: E731
+        return FoldedKeys(self.key[index], self.value[index], pick(self.mask), pick(self.reference), self.point_similarity)
+
 
 def _sanitize(
     x: Tensor, rot: Tensor, trans: Tensor, mask: Tensor | None

@@ -44,6 +44,14 @@ class DecoderMemoryCache:
         self.batch_shape = torch.Size(batch_shape)
         self._owner_id = id(owner)
 
+    def index_batch(self, index: torch.Tensor) -> "DecoderMemoryCache":
+        """The caches of the batch elements ``index`` (1-D, repeats allowed), see :meth:`GTAKeyCache.index_batch`."""
+        new = object.__new__(DecoderMemoryCache)
+        new.layers = tuple(layer.index_batch(index) for layer in self.layers)
+        new.batch_shape = torch.Size((index.shape[0],))
+        new._owner_id = self._owner_id
+        return new
+
     def __repr__(self) -> str:
         n = self.layers[0].num_tokens if self.layers else 0
         return f"DecoderMemoryCache(layers={len(self.layers)}, batch_shape={tuple(self.batch_shape)}, num_tokens={n})"

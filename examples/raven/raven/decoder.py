@@ -61,6 +61,13 @@ class DecoderContext:
     scene: GeometricTokens
     memory: DecoderMemoryCache | None = None
 
+    def index_batch(self, index: torch.Tensor) -> "DecoderContext":
+        """The context of the batch elements ``index`` (1-D, repeats allowed): several noisy action
+        trajectories per observation share its scene keys, projected once (training with
+        ``flow.samples_per_observation > 1``)."""
+        memory = None if self.memory is None else self.memory.index_batch(index)
+        return DecoderContext(self.poses[index], self.scene[index], memory)
+
 
 class RelativeActionDecoder(nn.Module):
     """Velocity field ``v(x_t, t | scene tokens)`` for the relative action trajectories of all arms.

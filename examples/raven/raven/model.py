@@ -132,11 +132,14 @@ class RavenModel(nn.Module):
         scene = self.encode(obs)
         pose = self.current_eef_pose(obs)
         k = self.config.flow.samples_per_observation
-        if k > 1:  # k (noise, time) draws per encoded observation: the encoder runs once for all of them
+        # k (noise, time) draws per observation: the encoder and the scene's cross-attention keys and
+        # values are computed once for all of them
+        context = self.decoder.prepare(pose, scene, cache_memory=k > 1)
+        if k > 1:
             index = torch.arange(x1.shape[0], device=x1.device).repeat_interleave(k)
-            x1, scene, pose = x1[index], scene[index], pose[index]
+            x1, context = x1[index], context.index_batch(index)
         x_t, t, target = self.flow.training_pair(x1, generator=generator)
-        velocity = self.decoder(x_t, t, pose, scene)
+        velocity = self.decoder.velocity(x_t, t, context)
         err = (velocity - target) ** 2  # (B k, A, Ta, 10)
         if self.config.flow.mask_padded_actions and "action_is_pad" in batch:
             pad = batch["action_is_pad"]
