@@ -310,6 +310,7 @@ def _cpu_small() -> Config:
     cfg = Config(preset="cpu-small")
     cfg.model.backbone_widths = (16, 32, 64, 64)
     cfg.model.backbone_blocks = (1, 1, 1, 1)
+    cfg.model.backbone_strides = (2, 2, 2, 1)  # the first stage at 19 x 19: half the backbone's time, as good on Lift
     cfg.model.feature_type = "16s+16v+16p"
     cfg.model.num_heads = 4
     cfg.model.encoder_blocks = 1
@@ -320,7 +321,7 @@ def _cpu_small() -> Config:
     cfg.flow.samples_per_observation = 4  # four (noise, time) draws per encoding: the decoder learns ~2x faster
     cfg.data.cache_frames = True
     cfg.train.batch_size = 32
-    cfg.train.lr = 1e-3
+    cfg.train.lr = 2e-3  # learns faster than 1e-3 over the first 1000 steps (docs/raven/learning_speed.rst)
     cfg.train.warmup_steps = 50
     cfg.train.steps = 2000
     cfg.train.log_every = 20

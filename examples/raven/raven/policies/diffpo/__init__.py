@@ -9,11 +9,17 @@ from raven.config import DiffPoConfig
 from raven.policies.registry import register_policy
 
 
+def _cpu_small(cfg) -> None:
+    """The shared cpu-small preset, with the learning rate the baseline was tuned at (1e-3; RAVEN's is 2e-3)."""
+    cfg.train.lr = 1e-3
+
+
 SPEC = register_policy(
     "diffpo",
     DiffPoConfig,
     DiffusionPolicyModel,
     section="diffpo",
+    presets={"cpu-small": _cpu_small},
     fit_statistics=lambda model, dataset, **kw: fit_diffpo_normalizer(model, dataset),
     summary="Diffusion Policy: ResNet features, 1D U-Net denoising absolute actions (DDPM)",
 )
