@@ -4,17 +4,24 @@
     python benchmarks/raven_train_step.py --dataset data/lift     # a collected dataset
     python benchmarks/raven_train_step.py --threads 1 --batches 30
 
-Three configurations of the ``cpu-small`` preset run the same loop (DataLoader in the main process,
-forward, backward, AdamW, EMA) on the same data:
+Configurations of the ``cpu-small`` preset run the same loop (DataLoader in the main process,
+forward, backward, AdamW, EMA) on the same data, one change at a time:
 
 ``before``
     the preset as it was: two observation steps, one (noise, time) draw per sample, frames read
-    from HDF5 for every sample;
+    from HDF5 for every sample, ResNet stage strides ``(1, 2, 2, 2)``;
 ``one step``
     ``model.n_obs_steps = 1`` (half the images through the backbone);
+``+ k=4``
+    ``flow.samples_per_observation = 4`` (the decoder runs on four draws per encoding);
+``+ cache``
+    frames cached in memory (``data.cache_frames``);
+``+ strides``
+    ``model.backbone_strides = (2, 2, 2, 1)`` (the first ResNet stage at a quarter of the pixels);
+``k=8``
+    the same with eight draws;
 ``after``
-    the preset now: one observation step, ``flow.samples_per_observation = 4`` (the decoder runs on
-    four draws per encoding), frames cached in memory (``data.cache_frames``).
+    the preset as it is now.
 
 Each row splits the median step into data loading, encoder forward (backbone, tokenizers,
 transformer), the rest of the forward (relative actions, decoder, loss), backward, optimizer + EMA;
@@ -41,8 +48,18 @@ from raven.policies import build_model, fit_statistics  # noqa: E402
 from raven.training import EMA, build_datasets, describe_dataset  # noqa: E402
 
 CONFIGS = {
-    "before": ["model.n_obs_steps=2", "flow.samples_per_observation=1", "data.cache_frames=false"],
-    "one step": ["model.n_obs_steps=1", "flow.samples_per_observation=1", "data.cache_frames=false"],
+    "before": ["model.n_obs_steps=2", "flow.samples_per_observation=1", "data.cache_frames=false",
+               "model.backbone_strides=1,2,2,2"],
+    "one step": ["model.n_obs_steps=1", "flow.samples_per_observation=1", "data.cache_frames=false",
+                 "model.backbone_strides=1,2,2,2"],
+    "+ k=4": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=false",
+              "model.backbone_strides=1,2,2,2"],
+    "+ cache": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
+                "model.backbone_strides=1,2,2,2"],
+    "+ strides": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
+                  "model.backbone_strides=2,2,2,1"],
+    "k=8": ["model.n_obs_steps=1", "flow.samples_per_observation=8", "data.cache_frames=true",
+            "model.backbone_strides=2,2,2,1"],
     "after": [],
 }
 STAGES = ("load", "encode", "decode+loss", "backward", "optimizer+EMA")
@@ -123,9 +140,9 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
     total = {name: sum(r.values()) for name, r in results.items()}
     print(f"cpu-small training step, batch {batch_size}, {torch.get_num_threads()} threads, "
           f"{'synthetic data' if a.dataset is None else a.dataset} (median seconds of {a.batches} steps)")
-    print(f"{'config':10}" + "".join(f"{s:>15}" for s in STAGES) + f"{'step':>9}{'ratio':>7}")
+    print(f"{'config':11}" + "".join(f"{s:>15}" for s in STAGES) + f"{'step':>9}{'ratio':>7}")
     for name, r in results.items():
-        print(f"{name:10}" + "".join(f"{r[s]:15.3f}" for s in STAGES) + f"{total[name]:9.3f}{total[name] / total['before']:7.2f}")
+        print(f"{name:11}" + "".join(f"{r[s]:15.3f}" for s in STAGES) + f"{total[name]:9.3f}{total[name] / total['before']:7.2f}")
     return results
 
 
