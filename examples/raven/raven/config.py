@@ -11,10 +11,10 @@ Two presets:
     steps, EMA (power 0.75, max 0.9999), as in Diffusion Policy.
 ``cpu-small``
     Same architecture, scaled to learn within minutes on a 2-core CPU: a narrow one-block-per-stage
-    ResNet, 16s+16v+16p channels, 4 heads, 1 encoder and 1 decoder block, batch 32, lr 1e-3 with
-    50 warm-up steps, EMA capped at 0.999 (a 600-step run on 20 synthetic episodes: held-out error
-    2.4 cm with 1 decoder block, 2.3 cm with 2, at 0.7x the inference time; on 30 robosuite Lift
-    demonstrations: 2.6 cm against 4.5 cm for standing still).
+    ResNet with its stage strides at the front (2, 2, 2, 1), 16s+16v+16p channels, 4 heads, 1 encoder
+    and 1 decoder block, one observation step, four flow-matching (noise, time) draws per
+    observation, frames cached in memory, batch 32, lr 2e-3 with 50 warm-up steps, EMA capped at
+    0.999. Chosen by measured learning curves on 30 Lift demonstrations (docs/raven/learning_speed.rst).
 
 Overrides: ``--section.field value`` or ``section.field=value`` (``--train.lr 3e-4``,
 ``model.num_heads=4``, ``--model.backbone_widths 32,64,128,128``, ``--train.ema false``).
