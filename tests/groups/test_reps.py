@@ -302,16 +302,17 @@ def test_escnn_l1_is_the_yzx_permutation():
 def test_wigner_matches_escnn(l, R):
     """Same character as escnn's irreps, and the same matrices up to the fixed change of basis.
 
-    escnn converts the matrix to its own parametrization, which costs it ~1e-9 near the identity;
-    a wrong basis would show as O(1) differences.
+    escnn converts the matrix to its own parametrization, which costs it up to ~2e-7 for rotations
+    within ~1e-7 rad of the identity (measured: 1.6e-7 at l = 2); a wrong basis would show as O(1)
+    differences, so 1e-6 still tells them apart.
     """
     De = _escnn_irrep(l, R.numpy())
     Dg = wigner_d(l, R).numpy()
-    np.testing.assert_allclose(np.trace(Dg), np.trace(De), rtol=0, atol=1e-7)
+    np.testing.assert_allclose(np.trace(Dg), np.trace(De), rtol=0, atol=1e-6)
     Q = _intertwiner(l)
-    np.testing.assert_allclose(Q @ De @ Q.T, Dg, rtol=0, atol=1e-7)
+    np.testing.assert_allclose(Q @ De @ Q.T, Dg, rtol=0, atol=1e-6)
     if l == 1:
-        np.testing.assert_allclose(De, _P_XYZ_TO_YZX @ R.numpy() @ _P_XYZ_TO_YZX.T, rtol=0, atol=1e-7)
+        np.testing.assert_allclose(De, _P_XYZ_TO_YZX @ R.numpy() @ _P_XYZ_TO_YZX.T, rtol=0, atol=1e-6)
 
 
 # ----------------------------------------------------------------------------------------------

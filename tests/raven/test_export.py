@@ -35,8 +35,9 @@ def _history(sample: dict) -> dict:
 @pytest.fixture(scope="module")
 def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
-    data = SequenceDataset(write_synthetic_dataset(root / "reach", episodes=1, steps=12, seed=0), crop=56, train=False)
     cfg = preset("cpu-small")
+    data = SequenceDataset(write_synthetic_dataset(root / "reach", episodes=1, steps=12, seed=0), crop=56, train=False,
+                           obs_steps=cfg.model.n_obs_steps)
     describe_dataset(cfg, data)
     cfg.model.crop_size = 56
     cfg.model.backbone_widths = (8, 8, 16, 16)

@@ -303,7 +303,9 @@ def test_old_controller_format_filter_keys_and_cli(tmp_path):
     # in process, a filter key and a limit; appending to an existing dataset
     summary = import_robomimic(src, out, cameras=["agentview"], height=48, width=64, filter_key="valid",
                                max_episodes=1, progress=False)
-    assert summary["demos"] == ["demo_1"] and summary["episodes"] == [2]
+    # demo_1 is in the dataset already: importing it again skips it instead of duplicating it (an import resumes)
+    assert summary["demos"] == ["demo_1"] and summary["episodes"] == [None] and summary["skipped"] == ["demo_1"]
+    assert len(EpisodeDataset(out)) == 2
     with pytest.raises(ValueError, match=r"height/width: the dataset at .* has camera .agentview. at 48x64, got 84x84"):
         import_robomimic(src, out, cameras=["agentview"], height=84, width=84, max_episodes=1, progress=False)
 

@@ -66,7 +66,8 @@ def test_a_run_is_resumed_only_with_its_own_dataset_and_config(dataset, tmp_path
     with pytest.raises(RunMismatchError, match="the dataset changed"):
         train(tiny(other, tmp_path, "--train.steps", "3"))
     # a changed config: refused, naming the field
-    with pytest.raises(RunMismatchError, match=r"the config changed: train.lr: 0.001 -> 0.01\."):
+    lr = preset("cpu-small").train.lr
+    with pytest.raises(RunMismatchError, match=rf"the config changed: train.lr: {lr:g} -> 0.01\."):
         train(tiny(dataset, tmp_path, "--train.steps", "3", "--train.lr", "0.01"))
     # --new-run: a new directory beside the old one
     assert train(tiny(other, tmp_path, "--train.steps", "1"), run_mode="new") == tmp_path / "run-2"

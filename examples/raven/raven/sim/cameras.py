@@ -143,6 +143,20 @@ def is_corrupted_frame(rgb: np.ndarray, threshold: float = CORRUPT_FRAME_THRESHO
     return frame_roughness(rgb) > threshold
 
 
+def _make_render_context_current(sim: Any) -> None:
+    """Make ``sim``'s offscreen GL context current again before a re-render.
+
+    robosuite makes a context current only when it creates it, and renders into whatever context is
+    current. In a process that built several simulators (a seeded reset rebuilds the model and its
+    context; tests build many environments), another, possibly freed, context can be current: the
+    frames then come out as noise until this one is made current again.
+    """
+    context = getattr(sim, "_render_context_offscreen", None)
+    gl_ctx = getattr(context, "gl_ctx", None)
+    if gl_ctx is not None:
+        gl_ctx.make_current()
+
+
 def render_rgb(
     sim: Any,
     camera_name: str,
@@ -182,7 +196,9 @@ def render_rgb(
         return sim.render(camera_name=camera_name, height=height, width=width)
 
     roughness = 0.0
-    for _ in range(max_retries + 1):
+    for attempt in range(max_retries + 1):
+        if attempt and renderer is None:
+            _make_render_context_current(sim)
         img = _render()
         roughness = frame_roughness(img)
         if roughness <= threshold:
