@@ -31,7 +31,7 @@ from raven.data.transforms import center_crop_observation, resize_observation
 from raven.model import RavenModel
 
 if TYPE_CHECKING:
-    from raven.policies.base import PolicyModel
+    from raven.policies import base
 
 __all__ = ["RavenPolicy"]
 
@@ -51,7 +51,7 @@ class RavenPolicy:
 
     def __init__(
         self,
-        model: RavenModel | PolicyModel,
+        model: RavenModel | base.PolicyModel,
         config: Config,
         *,
         device: str | torch.device = "cpu",

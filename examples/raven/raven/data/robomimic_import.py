@@ -549,8 +549,8 @@ def import_robomimic(
             (:func:`replay_demo`).
 
     Returns:
-        ``{"episodes": [indices written, None for a skipped demo], "demos": [names, same order],
-        "reports": [per-demo replay reports], "skipped": [demos already in the dataset]}``.
+        A dict: ``episodes`` (the indices written, ``None`` for a skipped demo), ``demos`` (their names,
+        same order), ``reports`` (per-demo replay reports) and ``skipped`` (demos already in the dataset).
     """
     for name, v in (("height", height), ("width", width), ("workers", workers)):
         if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
