@@ -107,9 +107,17 @@ class Experiment:
             self.timings = {k: v for k, v in json.loads(previous.read_text()).get("seconds", {}).items() if k != "total"}
         self.lock = threading.Lock()
         self.steps = args.train_steps or preset_config(args.preset).train.steps
+        self.policy_steps: dict[str, int] = dict(args.policy_steps)
+        self.policy_overrides: dict[str, list[str]] = {}
+        for policy, override in args.policy_set:
+            self.policy_overrides.setdefault(policy, []).append(override)
         # several steps at once share the cores: one thread per training, the eval workers split
         self.threads = 1 if args.jobs > 1 else 0
         self.eval_workers = max(1, args.workers // args.jobs)
+
+    def steps_of(self, policy: str) -> int:
+        """Training steps of ``policy``: its ``--policy-steps`` entry, else ``--train-steps``."""
+        return self.policy_steps.get(policy, self.steps)
 
     def viewpoint_tasks(self) -> list[str]:
         """The tasks that get viewpoint-perturbed data, trainings and evaluations (in ``--tasks`` order)."""
@@ -148,7 +156,7 @@ class Experiment:
         demos, policy = job.demos, job.policy
         name = f"{policy}-{dataset.name}-{demos}demos"
         run_dir = self.args.out / "runs" / name
-        if not (run_dir / "checkpoints" / f"step_{self.steps:08d}").is_dir():  # else finished earlier
+        if not (run_dir / "checkpoints" / f"step_{self.steps_of(policy):08d}").is_dir():  # else finished earlier
             self._train(dataset, run_dir, demos, policy)
         heldout = final_validation(run_dir)
         if heldout is not None:
@@ -160,10 +168,11 @@ class Experiment:
         name = run_dir.name
         cmd = [sys.executable, str(HERE / "train.py"), "--dataset", str(dataset), "--preset", self.args.preset,
                "--policy", policy, f"data.max_episodes={demos}", f"train.run_name={name}",
-               f"train.runs_dir={self.args.out / 'runs'}", f"train.steps={self.steps}", "train.progress=false",
+               f"train.runs_dir={self.args.out / 'runs'}", f"train.steps={self.steps_of(policy)}", "train.progress=false",
                f"train.threads={self.threads}", f"train.seed={self.args.seed}"]
         if self.args.batch_size:
             cmd.append(f"train.batch_size={self.args.batch_size}")
+        cmd += self.policy_overrides.get(policy, [])
         self._run(f"train-{name}", cmd)
 
     def evaluate(self, run_dir: Path, cell: Cell) -> None:
@@ -245,8 +254,7 @@ class Experiment:
         a = self.args
         lines = [
             f"Success rate, % [95% Wilson interval], and in parentheses how often the task's object was lifted (%), over "
-            f"{a.eval_episodes} seeded episodes; preset `{a.preset}`, {self.steps} training steps"
-            f"{f' at batch {a.batch_size}' if a.batch_size else ''} per policy"
+            f"{a.eval_episodes} seeded episodes; preset `{a.preset}`, {self.budget()}"
             + (f"; viewpoint-perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos))} demonstrations"
                f" of {', '.join(self.viewpoint_tasks())}" if self.viewpoint_tasks() else "") + ".", ""]
         header = ["task", "demos"] + [f"{p} {c}" for c in a.conditions for p in a.policies]
@@ -268,6 +276,18 @@ class Experiment:
                           f"training {spent['train'] / 60:.0f}, evaluation {spent['eval'] / 60:.0f}; this invocation "
                           f"{self.timings['total'] / 60:.0f} min of wall time on {os.cpu_count()} cores."]
         return "\n".join(lines) + "\n"
+
+    def budget(self) -> str:
+        """The training budget in words: steps (and batch size, overrides) per policy."""
+        a = self.args
+        batch = f" at batch {a.batch_size}" if a.batch_size else ""
+        if not self.policy_steps and not self.policy_overrides:
+            return f"{self.steps} training steps{batch} per policy"
+        parts = []
+        for p in a.policies:
+            extra = self.policy_overrides.get(p, [])
+            parts.append(f"{p} {self.steps_of(p)} steps{batch}" + (f" ({', '.join(extra)})" if extra else ""))
+        return "training: " + "; ".join(parts)
 
     def heldout_table(self) -> list[str]:
         """Markdown lines: each training's final held-out position error (cm) and standing still's."""
@@ -336,7 +356,27 @@ def plot(results: dict[Cell, CellResult], args: argparse.Namespace, path: Path) 
     os.replace(tmp, path)
 
 
-def main(argv: list[str] | None = None) -> None:
+def policy_value(kind: type, sep: str = "="):
+    """An argparse type: ``POLICY<sep>VALUE`` parsed to ``(policy, kind(value))``, the policy registered."""
+
+    def parse(text: str) -> tuple[str, object]:
+        from raven.policies import available_policies
+
+        policy, found, value = text.partition(sep)
+        if not found or not value:
+            raise argparse.ArgumentTypeError(f"expected POLICY{sep}VALUE, got {text!r}")
+        if policy not in available_policies():
+            raise argparse.ArgumentTypeError(f"expected a registered policy ({', '.join(available_policies())}), got {policy!r}")
+        try:
+            return policy, kind(value)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"{policy}: expected {'an' if kind.__name__[0] in 'aeiou' else 'a'} {kind.__name__} value, got {value!r}") from None
+
+    return parse
+
+
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """The command line, checked and with the cpu-small defaults filled in."""
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     p.add_argument("--preset", default="cpu-small", choices=["cpu-small", "paper"])
     p.add_argument("--tasks", nargs="+", default=["Stack", "PickPlaceCan", "NutAssemblySquare"])
@@ -352,6 +392,11 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
     p.add_argument("--train-steps", type=int, default=None, help="training steps per run (default: 600 for cpu-small, else the preset's)")
     p.add_argument("--batch-size", type=int, default=None, help="training batch size (default: 16 for cpu-small, else the preset's)")
+    p.add_argument("--policy-steps", nargs="*", type=policy_value(int), default=[], metavar="POLICY=STEPS",
+                   help="training steps of one policy, instead of --train-steps (e.g. bc=6000: the same wall time "
+                        "buys a cheaper policy more steps)")
+    p.add_argument("--policy-set", nargs="*", type=policy_value(str, sep=":"), default=[], metavar="POLICY:KEY=VALUE",
+                   help="a config override of one policy's trainings (e.g. raven:flow.samples_per_observation=8)")
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--eval-seed", type=int, default=100_000, help="first evaluation seed (unseen by the demonstrations)")
     p.add_argument("--eval-max-steps", type=int, default=None, help="episode step limit (default: the task's)")
@@ -371,9 +416,18 @@ def main(argv: list[str] | None = None) -> None:
     if args.preset == "cpu-small":  # the default grid's budget on a 2-core CPU: about 40 minutes in all
         args.train_steps = args.train_steps or 600
         args.batch_size = args.batch_size or 16
+    unknown = sorted({p for p, _ in args.policy_steps + args.policy_set} - set(args.policies))
+    if unknown:
+        p.error(f"--policy-steps/--policy-set: {unknown} are not in --policies {args.policies}")
+    if any(steps < 1 for _, steps in args.policy_steps):
+        p.error("--policy-steps: expected at least 1 step per policy")
     if args.jobs < 1 or args.workers < 1:
         p.error("--jobs and --workers must be at least 1")
-    Experiment(args).run()
+    return args
+
+
+def main(argv: list[str] | None = None) -> None:
+    Experiment(parse_args(argv)).run()
 
 
 if __name__ == "__main__":

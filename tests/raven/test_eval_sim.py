@@ -171,3 +171,39 @@ def test_experiment_refuses_viewpoint_tasks_outside_the_grid(tmp_path, capsys):
         experiment.main(["--tasks", "Lift", "--viewpoint-tasks", "Stack", "--out", str(tmp_path)])
     assert "--viewpoint-tasks: ['Stack'] are not in --tasks ['Lift']" in capsys.readouterr().err
     assert not (tmp_path / "data").exists()
+
+
+def test_experiment_gives_each_policy_its_steps_and_overrides(tmp_path, monkeypatch):
+    """--policy-steps and --policy-set reach only the named policy's train.py command, and the table says so."""
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    args = experiment.parse_args(["--tasks", "Lift", "--demos", "2", "--policies", "raven", "bc", "--train-steps", "5",
+                                  "--policy-steps", "bc=9", "--policy-set", "raven:flow.samples_per_observation=8",
+                                  "--out", str(tmp_path)])
+    exp = experiment.Experiment(args)
+    commands: dict[str, list[str]] = {}
+    monkeypatch.setattr(exp, "_run", lambda name, cmd: commands.__setitem__(name, cmd))
+    for policy in ("raven", "bc"):
+        exp.train(tmp_path / "data" / "Lift", experiment.Training("Lift", 2, policy, "nominal"))
+    raven, bc = commands["train-raven-Lift-2demos"], commands["train-bc-Lift-2demos"]
+    assert "train.steps=5" in raven and "flow.samples_per_observation=8" in raven
+    assert "train.steps=9" in bc and not any(c.startswith("flow.") for c in bc)
+    assert "raven 5 steps at batch 16 (flow.samples_per_observation=8); bc 9 steps at batch 16" in exp.table()
+
+
+@pytest.mark.parametrize("argv, message", [
+    (["--policy-steps", "bc=9"], "--policy-steps/--policy-set: ['bc'] are not in --policies"),
+    (["--policy-steps", "raven=0"], "--policy-steps: expected at least 1 step per policy"),
+    (["--policy-steps", "raven"], "expected POLICY=VALUE, got 'raven'"),
+    (["--policy-steps", "nope=3"], "expected a registered policy"),
+    (["--policy-steps", "raven=many"], "raven: expected an int value, got 'many'"),
+    (["--policy-set", "raven=x"], "expected POLICY:VALUE, got 'raven=x'"),
+])
+def test_experiment_refuses_bad_policy_budgets(tmp_path, capsys, argv, message):
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    with pytest.raises(SystemExit):
+        experiment.parse_args(["--tasks", "Lift", "--policies", "raven", "--out", str(tmp_path)] + argv)
+    assert message in capsys.readouterr().err
