@@ -1,9 +1,11 @@
 """Multi-camera episode datasets for RAVEN: format, storage, sampling, import.
 
 - :mod:`raven.data.format`     in-memory :class:`Episode` and its streams, with validation
-- :mod:`raven.data.storage`    HDF5 files on disk: :class:`DatasetWriter`, :class:`EpisodeDataset`
+- :mod:`raven.data.layout`     the dataset directory on disk: file, group and field names, errors
+- :mod:`raven.data.writer`     :class:`DatasetWriter`, :func:`write_episode`: episodes to HDF5 files, atomically
+- :mod:`raven.data.reader`     :class:`EpisodeDataset`, :func:`read_episode`: HDF5 files back, checked
 - :mod:`raven.data.sampler`    :class:`SequenceDataset` training samples, :func:`split_episodes`
-- :mod:`raven.data.transforms` crops and resizes that update the intrinsics
+- :mod:`raven.data.transforms` crops and resizes of an observation step (geotok's image operations)
 - :mod:`raven.data.robomimic_import` robomimic / MimicGen HDF5 -> this format (needs robosuite)
 
 The sampler (and with it torch) is imported on first use of :class:`SequenceDataset` or
@@ -24,17 +26,10 @@ from .format import (
     EpisodeBuilder,
     RobotStream,
 )
-from .storage import (
-    DatasetFormatError,
-    DatasetMeta,
-    DatasetWriter,
-    EpisodeDataset,
-    EpisodeRecorder,
-    MissingCameraParametersError,
-    read_episode,
-    write_episode,
-)
-from .transforms import center_crop_observation, crop_intrinsics, resize_intrinsics, resize_observation
+from .layout import DatasetFormatError, MissingCameraParametersError
+from .reader import EpisodeDataset, read_episode
+from .writer import DatasetMeta, DatasetWriter, EpisodeRecorder, write_episode
+from .transforms import center_crop_observation, resize_observation
 
 __all__ = [
     "CAMERA_MODELS",
@@ -58,8 +53,6 @@ __all__ = [
     "read_episode",
     "write_episode",
     "center_crop_observation",
-    "crop_intrinsics",
-    "resize_intrinsics",
     "resize_observation",
 ]
 

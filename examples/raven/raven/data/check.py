@@ -2,7 +2,7 @@
 
 Three levels, each a superset of the one before:
 
-- **structure** (every open, :func:`raven.data.storage._check_episode_file`): the groups, datasets and
+- **structure** (every open, :func:`raven.data.reader.check_episode_structure`): the groups, datasets and
   attributes of the format exist;
 - **values** (:func:`check_episode_values`, when a dataset is opened): every low-dimensional stream and
   camera parameter has the right shape, is finite, quaternions have unit norm, extrinsics are rigid and
@@ -178,14 +178,15 @@ def check_episode_file(path: str | os.PathLike, where: str | None = None, *, dee
     Raises:
         DatasetError: naming the file and what is wrong.
     """
-    from .storage import DatasetFormatError, _check_episode_file
+    from .layout import DatasetFormatError
+    from .reader import check_episode_structure
 
     path = Path(path)
     where = where or path.name
     f = open_episode_file(path, where)
     try:
         try:
-            _check_episode_file(f, where)
+            check_episode_structure(f, where)
         except DatasetFormatError as exc:
             raise DatasetError(str(exc), path) from None
         check_episode_values(f, where)
@@ -203,12 +204,12 @@ def check_dataset(root: str | os.PathLike, *, deep: bool = False) -> DatasetRepo
     Raises:
         DatasetError: the directory or its ``meta.json`` is missing or unreadable.
     """
-    from .storage import _list_episode_files, _read_meta
+    from .reader import list_episode_files, read_meta
 
     root = Path(root)
-    _read_meta(root)
+    read_meta(root)
     report = DatasetReport(root=root)
-    for _, rel in _list_episode_files(root):
+    for _, rel in list_episode_files(root):
         report.checked += 1
         try:
             check_episode_file(root / rel, rel, deep=deep)
@@ -222,7 +223,7 @@ def repair_dataset(root: str | os.PathLike, *, deep: bool = False) -> DatasetRep
 
     Runs under the dataset's writer lock, so it is safe beside running writers. Nothing is deleted.
     """
-    from .storage import DatasetWriter
+    from .writer import DatasetWriter
 
     root = Path(root)
     report = check_dataset(root, deep=deep)
@@ -238,9 +239,9 @@ def repair_dataset(root: str | os.PathLike, *, deep: bool = False) -> DatasetRep
             if src.exists():
                 os.replace(src, qdir / src.name)
                 report.quarantined.append(p.file)
-        from .storage import _read_meta
+        from .reader import read_meta
 
-        current = _read_meta(root)
+        current = read_meta(root)
         writer._reconcile(current)
         writer._write_meta(current)
     return report

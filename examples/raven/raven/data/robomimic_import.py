@@ -48,7 +48,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 import numpy as np
 
 from .format import ActionStream, CameraStream, Episode, RobotStream
-from .storage import DatasetMeta, DatasetWriter
+from .writer import DatasetMeta, DatasetWriter
 
 __all__ = [
     "DEFAULT_CAMERAS",
@@ -657,7 +657,7 @@ def _remove_empty_dataset(root: Path) -> None:
     """Delete a dataset directory this import created if it holds no episode (meta.json, lock, empty folders)."""
     import shutil
 
-    from .storage import _list_episode_files
+    from .reader import list_episode_files
 
-    if root.is_dir() and not _list_episode_files(root):
+    if root.is_dir() and not list_episode_files(root):
         shutil.rmtree(root, ignore_errors=True)

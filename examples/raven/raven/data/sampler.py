@@ -16,7 +16,8 @@ and ``action_is_pad`` marks the action steps past the end. The dict layout is th
 
 Images are optionally resized, then cropped: a random window at training (one window per
 camera and sample, shared by all history steps), the centred window at evaluation; the
-intrinsics follow (:mod:`raven.data.transforms`).
+intrinsics follow. Both are geotok's image operations (:mod:`geotok.cameras.image_ops`) on the
+camera model of each camera, so a pixel and its ray stay together exactly as in the library.
 
 Low-dimensional streams and camera parameters of the selected episodes are loaded into memory
 at construction (a few hundred bytes per step); frames are read from HDF5 on demand, through
@@ -32,8 +33,10 @@ from typing import Any, Sequence
 import numpy as np
 import torch
 
-from .storage import EpisodeDataset
-from .transforms import center_crop_offsets, crop_intrinsics, resize_image, resize_intrinsics
+from geotok.cameras import CameraModel, camera_from_parameters
+from geotok.cameras.image_ops import center_crop, random_crop, resize_image
+
+from .reader import EpisodeDataset
 
 __all__ = ["SequenceDataset", "split_episodes"]
 
@@ -170,11 +173,6 @@ class SequenceDataset(torch.utils.data.Dataset):
         ds.close()  # no handle survives into forked DataLoader workers
         self._low = {g: {a: {k: np.concatenate(v) for k, v in f.items()} for a, f in arms.items()} for g, arms in low.items()}
         self._cam_params = {c: {k: np.concatenate(v) for k, v in f.items()} for c, f in cams.items()}
-        if self.resize is not None:
-            for c in self.camera_names:
-                self._cam_params[c]["intrinsics"] = resize_intrinsics(
-                    self._cam_params[c]["intrinsics"], self.stored_image_sizes[c], self.resize
-                )
         # every (episode position, t) pair
         self._index = np.concatenate(
             [np.stack([np.full(T, j, dtype=np.int64), np.arange(T, dtype=np.int64)], axis=1) for j, T in enumerate(lengths)]
@@ -226,15 +224,32 @@ class SequenceDataset(torch.utils.data.Dataset):
             SequenceDataset(self.episodes_dataset, train=False, episodes=[self.episodes[i] for i in va], **kw),
         )
 
-    def _crop_offsets(self, size: tuple[int, int]) -> tuple[int, int]:
-        assert self.crop is not None
-        h, w = self.crop
-        if not self.train:
-            return center_crop_offsets(size, self.crop)
-        gen = self._worker_generator()
-        top = int(torch.randint(0, size[0] - h + 1, (1,), generator=gen))
-        left = int(torch.randint(0, size[1] - w + 1, (1,), generator=gen))
-        return top, left
+    def _camera(self, name: str, rows: np.ndarray) -> CameraModel:
+        """The stored camera model of camera ``name`` at the preloaded steps ``rows`` (batch ``(len(rows),)``, float64).
+
+        Not validated again: the parameters were checked when the episode was written.
+        """
+        H, W = self.stored_image_sizes[name]
+        params = self._cam_params[name]
+        return camera_from_parameters(self.camera_models[name], torch.from_numpy(params["intrinsics"][rows]),
+                                      torch.from_numpy(params["distortion"][rows]), width=W, height=H, validate=False)
+
+    def _resize_and_crop(self, frames: np.ndarray, camera: CameraModel) -> tuple[torch.Tensor, CameraModel]:
+        """``uint8[To, H, W, 3]`` frames and their camera (batch ``(To,)``) -> ``uint8[To, 3, h, w]`` and its camera.
+
+        Resized first (if ``resize``), then cropped: the centred window at evaluation, a random one at
+        training, the same for every history step.
+        """
+        images = torch.from_numpy(frames).permute(0, 3, 1, 2)  # (To, 3, H, W), a view
+        if self.resize is not None:
+            images, camera = resize_image(images, camera, *self.resize)
+        if self.crop is not None:
+            if self.train:
+                crops, camera, _ = random_crop(images[None], camera, *self.crop, generator=self._worker_generator())
+                images = crops[0]
+            else:
+                images, camera = center_crop(images, camera, *self.crop)
+        return images.contiguous(), camera
 
     def _worker_generator(self) -> torch.Generator | None:
         """``self.generator``, decorrelated per DataLoader worker (see the class notes)."""
@@ -273,16 +288,10 @@ class SequenceDataset(torch.utils.data.Dataset):
         cameras = {}
         for c in self.camera_names:
             frames = self._read_rgb(ep, c, obs_t)  # [To, H, W, 3]
-            if self.resize is not None:
-                frames = resize_image(frames, self.resize)
-            K = self._cam_params[c]["intrinsics"][off + obs_t]
-            if self.crop is not None:
-                top, left = self._crop_offsets(frames.shape[1:3])
-                frames = frames[:, top : top + self.crop[0], left : left + self.crop[1]]
-                K = crop_intrinsics(K, top, left)
+            rgb, camera = self._resize_and_crop(frames, self._camera(c, off + obs_t))
             cameras[c] = {
-                "rgb": torch.from_numpy(np.ascontiguousarray(frames.transpose(0, 3, 1, 2))),
-                "intrinsics": torch.from_numpy(K.astype(np.float32)),
+                "rgb": rgb,
+                "intrinsics": camera.intrinsics.to(torch.float32),
                 "extrinsics": torch.from_numpy(self._cam_params[c]["extrinsics"][off + obs_t].astype(np.float32)),
                 "distortion": torch.from_numpy(self._cam_params[c]["distortion"][off + obs_t].astype(np.float32)),
             }
