@@ -21,23 +21,20 @@ from scipy.spatial.transform import Rotation
 from geotok.groups import SE3
 from geotok.testing import assert_equivariant, assert_invariant
 from geotok.testing import strategies as gst
-from raven.real.calibration import (
-    Calibration,
-    CalibrationError,
-    CameraCalibration,
+from raven.real.calibrate import (
     Undistorter,
     board_pose,
     calibrate_eye_to_hand,
     calibrate_hand_eye,
     calibrate_intrinsics,
     calibrate_intrinsics_charuco,
-    check_fisheye_monotonic,
     checkerboard_points,
     detect_charuco,
     detect_checkerboard,
     fixed_camera_extrinsics,
     make_charuco_board,
 )
+from raven.real.calibration import Calibration, CalibrationError, CameraCalibration, check_fisheye_monotonic
 
 TS = "2026-12-14T17:40:00+00:00"
 K_PIN = np.array([[520.0, 0.0, 318.7], [0.0, 515.0, 241.2], [0.0, 0.0, 1.0]])

@@ -3,7 +3,8 @@
 Read it in this order:
 
 - :mod:`raven.real.protocols`     ``Arm``, ``Camera``, ``Teleop`` and the values they exchange
-- :mod:`raven.real.calibration`   the calibration file (one world frame) and the OpenCV helpers that produce it
+- :mod:`raven.real.calibration`   the calibration file: every camera and arm base in one world frame
+- :mod:`raven.real.calibrate`     the OpenCV procedures that produce it (intrinsics, hand-eye) and undistortion
 - :mod:`raven.real.safety`        workspace box, per-step limits, stale/unsynchronised frames
 - :mod:`raven.real.control_loop`  the fixed-rate deployment loop (frames -> policy -> safety -> arm)
 - :mod:`raven.real.recorder`      teleoperated demonstrations -> the RAVEN dataset format

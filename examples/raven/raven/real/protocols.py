@@ -267,7 +267,7 @@ class HandEyeExtrinsics:
     """Extrinsics of a wrist camera: the arm's current TCP pose composed with the hand-eye transform.
 
     ``camera_to_world = tcp_to_world @ camera_to_tcp`` where ``camera_to_tcp`` is the result of the hand-eye
-    calibration (:func:`raven.real.calibration.calibrate_hand_eye`).
+    calibration (:func:`raven.real.calibrate.calibrate_hand_eye`).
 
     Args:
         arm_pose: callable returning the arm's current TCP-to-world (4, 4) or :class:`SE3`.

@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import CalibrationError, CameraCalibration, Undistorter
+from .calibrate import Undistorter
+from .calibration import CalibrationError, CameraCalibration
 from .protocols import CameraFrame, ExtrinsicsSource, _ContextManager
 from .streaming import LatestFrameReader
 

@@ -1,7 +1,7 @@
 """Generic camera backend on OpenCV's ``VideoCapture``: any UVC webcam or capture card, e.g. a GoPro over HDMI.
 
 A GoPro's wide lens is a fisheye: calibrate it with ``model="fisheye"``
-(:func:`raven.real.calibration.calibrate_intrinsics`) and the frames go to the policy unchanged with their
+(:func:`raven.real.calibrate.calibrate_intrinsics`) and the frames go to the policy unchanged with their
 Kannala-Brandt ``k1..k4``, modelled by :class:`geotok.cameras.FisheyeCamera` (built and validated at connect time).
 A pinhole camera with lens distortion is undistorted to a distortion-free pinhole image with the same ``K``.
 
@@ -16,7 +16,8 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import CalibrationError, CameraCalibration, Undistorter
+from .calibrate import Undistorter
+from .calibration import CalibrationError, CameraCalibration
 from .protocols import CameraFrame, ExtrinsicsSource, _ContextManager
 from .streaming import LatestFrameReader
 
