@@ -12,7 +12,9 @@ here offers the same three operations, batched over leading dimensions:
 ``apply`` never builds dense block-diagonal matrices: vector and point blocks are reshaped to
 ``(..., n, 3)`` and multiplied by ``R`` in one batched ``matmul``; a Wigner-D matrix is computed once
 per group element and applied to all ``n`` copies; SO(2) blocks are rotated elementwise with
-``cos``/``sin``.
+``cos``/``sin``. The action on each kind of SE(3) block is written once, in
+:mod:`geotok.groups.block_actions`, which the fused attention of :mod:`geotok.nn.functional` calls
+too.
 
 Group elements are :class:`~geotok.groups.se3.SE3` transforms for :class:`ScalarRep`,
 :class:`VectorRep`, :class:`PointRep`, :class:`WignerDRep` and :class:`DirectSumRep`, and angle
@@ -60,6 +62,8 @@ from typing import TYPE_CHECKING, Any, Sequence, Union
 
 import torch
 from torch import Tensor
+
+from geotok.groups.block_actions import act_rows
 
 if TYPE_CHECKING:  # pragma: no cover
     from geotok.groups.se3 import SE3
@@ -156,15 +160,18 @@ def _translation_like(g: "SE3", x: Tensor) -> Tensor:
     return g.translation.to(dtype=x.dtype, device=x.device)
 
 
-def _rotate_blocks(x: Tensor, M: Tensor, n: int, d: int, transpose: bool = False) -> Tensor:
-    """Multiply each of the ``n`` contiguous ``d``-blocks of ``x (..., n*d)`` by ``M (..., d, d)``.
-
-    With ``transpose=True`` multiplies by ``M^T`` instead. One batched matmul, no dense
-    block-diagonal matrix.
-    """
-    xb = x.reshape(*x.shape[:-1], n, d)
-    # row-vector form: (M y)^T = y^T M^T
-    out = xb @ (M if transpose else M.transpose(-1, -2))
+def _act_on_channels(
+    kind: str,
+    x: Tensor,
+    n: int,
+    d: int,
+    rotation: Tensor | None = None,
+    translation: Tensor | None = None,
+    wigner: Tensor | None = None,
+    inverse: bool = False,
+) -> Tensor:
+    """:func:`~geotok.groups.block_actions.act_rows` on the ``n`` contiguous ``d``-channels of ``x (..., n*d)``."""
+    out = act_rows(kind, x.reshape(*x.shape[:-1], n, d), rotation, translation, wigner, inverse=inverse)
     return out.reshape(*out.shape[:-2], n * d)
 
 
@@ -445,7 +452,7 @@ class VectorRep(Representation):
         return 3 * self.n
 
     def _act(self, g: "SE3", x: Tensor, inverse: bool) -> Tensor:
-        return _rotate_blocks(x, _rotation_like(g, x), self.n, 3, transpose=inverse)
+        return _act_on_channels("vectors", x, self.n, 3, _rotation_like(g, x), inverse=inverse)
 
     def affine(self, g: "SE3") -> tuple[Tensor, Tensor]:
         _require_se3(g)
@@ -476,12 +483,7 @@ class PointRep(Representation):
 
     def _act(self, g: "SE3", x: Tensor, inverse: bool) -> Tensor:
         R, t = _rotation_like(g, x), _translation_like(g, x)
-        xb = x.reshape(*x.shape[:-1], self.n, 3)
-        if inverse:
-            out = (xb - t.unsqueeze(-2)) @ R
-        else:
-            out = xb @ R.transpose(-1, -2) + t.unsqueeze(-2)
-        return out.reshape(*out.shape[:-2], self.dim)
+        return _act_on_channels("points", x, self.n, 3, R, t, inverse=inverse)
 
     def affine(self, g: "SE3") -> tuple[Tensor, Tensor]:
         _require_se3(g)
@@ -521,7 +523,7 @@ class WignerDRep(Representation):
         if self.n == 0:
             return x
         D = wigner_d(self.l, _rotation_like(g, x))
-        return _rotate_blocks(x, D, self.n, 2 * self.l + 1, transpose=inverse)
+        return _act_on_channels("irreps", x, self.n, 2 * self.l + 1, wigner=D, inverse=inverse)
 
     def affine(self, g: "SE3") -> tuple[Tensor, Tensor]:
         D = self.matrix(g)

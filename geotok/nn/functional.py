@@ -37,6 +37,7 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from geotok.groups.block_actions import act_rows
 from geotok.groups.reps import wigner_d
 
 __all__ = [
@@ -547,26 +548,30 @@ def _kinds(head_type: HeadTypeLike) -> list[tuple[str, int, int, int]]:
     return out
 
 
+_BLOCK_KINDS = {"s": "scalars", "v": "vectors", "p": "points"}
+
+
 def _act(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor]) -> Tensor:
-    """rho(g) on one kind's channels ``(M, rows, comp)`` -> same shape (row-vector form)."""
-    if kind == "s":
-        return x
-    if kind == "v":
-        return torch.bmm(x, rot.transpose(1, 2))
-    if kind == "p":
-        return torch.baddbmm(trans[:, None, :], x, rot.transpose(1, 2))
-    return torch.bmm(x, wig[int(kind[1:])].transpose(1, 2))
+    """rho(g) on one kind's channels ``(M, rows, comp)`` -> same shape (row-vector form).
+
+    The action is :func:`geotok.groups.block_actions.act_rows`, the one the representations use.
+    """
+    if kind in _BLOCK_KINDS:
+        return act_rows(_BLOCK_KINDS[kind], x, rot, trans)
+    return act_rows("irreps", x, wigner=wig[int(kind[1:])])
 
 
 def _act_inverse(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor]) -> Tensor:
-    """rho(g)^-1 on one kind's channels ``(M, rows, comp)`` (``R^T v``, ``R^T (p - t)``, ``D^T x``)."""
-    if kind == "s":
-        return x
-    if kind == "v":
-        return torch.bmm(x, rot)
+    """rho(g)^-1 on one kind's channels ``(M, rows, comp)`` (``R^T v``, ``R^T p - R^T t``, ``D^T x``).
+
+    Points are moved by the inverse element ``(R^T, -R^T t)``, which keeps one fused multiply-add
+    per token (``rho(g^-1) = rho(g)^-1``).
+    """
     if kind == "p":
-        return torch.baddbmm(-(trans[:, None, :] @ rot), x, rot)
-    return torch.bmm(x, wig[int(kind[1:])])
+        return act_rows("points", x, rot.transpose(1, 2), -(trans[:, None, :] @ rot)[:, 0])
+    if kind in _BLOCK_KINDS:
+        return act_rows(_BLOCK_KINDS[kind], x, rot, inverse=True)
+    return act_rows("irreps", x, wigner=wig[int(kind[1:])], inverse=True)
 
 
 @dataclass(frozen=True, eq=False)
