@@ -415,9 +415,13 @@ class CameraModel:
         new_width = _check_int(new_width, "new_width")
         sx = new_width / self.width
         sy = new_height / self.height
-        S = torch.tensor([[sx, 0.0, 0.5 * sx - 0.5], [0.0, sy, 0.5 * sy - 0.5], [0.0, 0.0, 1.0]],
-                         dtype=self.dtype, device=self.device)
-        return self._replace(S @ self._K, new_width, new_height, allow_negative_focal=True)
+        # entry by entry rather than as a matrix product: the formulas above to the last bit
+        K = self._K.clone()
+        K[..., 0, :2] = self._K[..., 0, :2] * sx
+        K[..., 0, 2] = (self._K[..., 0, 2] + 0.5) * sx - 0.5
+        K[..., 1, 1] = self._K[..., 1, 1] * sy
+        K[..., 1, 2] = (self._K[..., 1, 2] + 0.5) * sy - 0.5
+        return self._replace(K, new_width, new_height, allow_negative_focal=True)
 
     def flip(self, horizontal: bool = True, vertical: bool = False) -> tuple["CameraModel", Any]:
         """The camera of a flipped image, and the rotation to compose into the extrinsics.

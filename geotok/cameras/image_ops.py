@@ -57,21 +57,27 @@ def random_crop(
     *,
     generator: torch.Generator | None = None,
 ) -> tuple[Tensor, CameraModel, Tensor]:
-    """A different random crop per image of a batch, with per-sample intrinsics.
+    """A different random crop per sample of a batch, with per-sample intrinsics.
+
+    The window of sample ``b`` is drawn uniformly (``top`` first, then ``left``, each with one
+    ``torch.randint`` over the batch) and shared by all images of that sample, for instance the
+    ``T`` steps of an observation history laid out ``(B, T, C, H, W)``.
 
     Args:
-        images: ``(B, C, H, W)``.
-        camera: batch shape ``()`` or ``(B,)``.
+        images: ``(B, *S, C, H, W)``: ``B`` samples of ``*S`` images each.
+        camera: batch shape broadcastable with ``(B,)``: ``()``, ``(1,)`` or ``(B,)`` (or, for
+            ``B = 1``, any batch shape, e.g. one camera per history step).
         height: crop height.
         width: crop width.
         generator: random generator (CPU) for reproducible crops.
 
     Returns:
-        ``(crops (B, C, height, width), camera (B,), offsets (B, 2) = (top, left))``.
+        ``(crops (B, *S, C, height, width), camera, offsets (B, 2) = (top, left))``; the camera's
+        batch shape is that of ``camera.crop`` with ``(B,)`` offsets.
     """
     images = _check_images(images, camera)
-    if images.ndim != 4:
-        raise ValueError(f"images must have shape (B, C, H, W), got {tuple(images.shape)}")
+    if images.ndim < 4:
+        raise ValueError(f"images: expected shape (B, ..., C, H, W), got {tuple(images.shape)}")
     B = images.shape[0]
     if height > camera.height or width > camera.width:
         raise ValueError(f"crop size ({height}, {width}) exceeds the image size ({camera.height}, {camera.width})")
@@ -82,8 +88,10 @@ def random_crop(
     rows = top_d[:, None] + torch.arange(height, device=images.device)  # (B, h)
     cols = left_d[:, None] + torch.arange(width, device=images.device)  # (B, w)
     b = torch.arange(B, device=images.device)[:, None, None]
-    crops = images.permute(0, 2, 3, 1)[b, rows[:, :, None], cols[:, None, :]]  # (B, h, w, C)
-    return crops.permute(0, 3, 1, 2).contiguous(), new_camera, torch.stack([top, left], dim=-1)
+    flat = images.reshape((B, -1) + images.shape[-2:])  # (B, N, H, W), N = prod(S) * C
+    crops = flat[b, :, rows[:, :, None], cols[:, None, :]]  # (B, h, w, N)
+    crops = crops.permute(0, 3, 1, 2).reshape(images.shape[:-2] + (height, width))
+    return crops.contiguous(), new_camera, torch.stack([top, left], dim=-1)
 
 
 def resize_image(

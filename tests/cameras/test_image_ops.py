@@ -119,6 +119,25 @@ def test_random_crop_per_sample(cam_index):
         torch.testing.assert_close(crops[b], img[b, :, top : top + 76, left : left + 90])
 
 
+@given(B=st.integers(1, 3), T=st.integers(1, 3), seed=st.integers(0, 2**31 - 1))
+@settings(max_examples=20, deadline=None)
+def test_random_crop_shares_the_window_over_further_dims(B, T, seed):
+    """(B, T, C, H, W): one window per sample, shared by its T images, drawn top first, then left."""
+    cam = cameras()[0]
+    img = torch.arange(B * T * 2 * H * W, dtype=torch.int64).reshape(B, T, 2, H, W)
+    crops, new_cam, offsets = random_crop(img, cam, 30, 40, generator=torch.Generator().manual_seed(seed))
+    gen = torch.Generator().manual_seed(seed)
+    top = torch.randint(0, H - 30 + 1, (B,), generator=gen)
+    left = torch.randint(0, W - 40 + 1, (B,), generator=gen)
+    assert crops.shape == (B, T, 2, 30, 40) and crops.is_contiguous()
+    assert torch.equal(offsets, torch.stack([top, left], -1))
+    for b in range(B):
+        t, l = int(top[b]), int(left[b])
+        assert torch.equal(crops[b], img[b, ..., t : t + 30, l : l + 40])
+    torch.testing.assert_close(new_cam.cx, cam.cx - left.to(cam.dtype), atol=0, rtol=0)
+    torch.testing.assert_close(new_cam.cy, cam.cy - top.to(cam.dtype), atol=0, rtol=0)
+
+
 def test_center_crop():
     cam = cameras()[0]
     img = torch.zeros(3, H, W)

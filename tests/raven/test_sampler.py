@@ -11,6 +11,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
+from geotok.cameras import PinholeCamera
+from geotok.cameras.image_ops import resize_image
 from raven.data import (
     ActionStream,
     CameraStream,
@@ -22,15 +24,7 @@ from raven.data import (
     center_crop_observation,
     split_episodes,
 )
-from raven.data.transforms import (
-    center_crop_offsets,
-    crop_image,
-    crop_intrinsics,
-    random_crop_offsets,
-    resize_image,
-    resize_intrinsics,
-    resize_observation,
-)
+from raven.data.transforms import resize_observation
 
 H, W = 32, 36
 
@@ -112,8 +106,7 @@ def test_indexing_and_padding(dataset_root, obs_steps, action_steps):
 
 def test_centre_crop_at_eval_and_intrinsics(dataset_root):
     sd = SequenceDataset(dataset_root, crop=(24, 30), train=False)
-    top, left = center_crop_offsets((H, W), (24, 30))
-    assert (top, left) == (4, 3)
+    top, left = 4, 3  # (H - h) // 2, (W - w) // 2
     for idx in (0, 17, 40):
         s = sd[idx]
         for c in ("front", "wrist"):
@@ -293,59 +286,110 @@ def test_argument_errors(dataset_root, tmp_path):
 
 
 # ------------------------------------------------------------------------------------------
-# transforms: properties
+# crops and resizes: geotok's camera models and image operations, the same numbers as before
 # ------------------------------------------------------------------------------------------
+
+
+def _crop_oracle(K: np.ndarray, top: int, left: int) -> np.ndarray:
+    """The crop of the intrinsics written out in numpy (RAVEN's formula before it used geotok)."""
+    K = K.astype(np.float64, copy=True)
+    K[..., 0, 2] -= left
+    K[..., 1, 2] -= top
+    return K
+
+
+def _resize_oracle(K: np.ndarray, in_size: tuple[int, int], out_size: tuple[int, int]) -> np.ndarray:
+    """``fx' = fx W'/W``, ``cx' = (cx + 1/2) W'/W - 1/2`` (and rows), in numpy."""
+    sy, sx = out_size[0] / in_size[0], out_size[1] / in_size[1]
+    K = K.astype(np.float64, copy=True)
+    K[..., 0, :2] *= sx
+    K[..., 0, 2] = (K[..., 0, 2] + 0.5) * sx - 0.5
+    K[..., 1, 1] *= sy
+    K[..., 1, 2] = (K[..., 1, 2] + 0.5) * sy - 0.5
+    return K
+
+
+@pytest.mark.parametrize("resize", [None, (40, 44), (20, 26)])
+def test_sampler_crop_is_camera_model_crop(dataset_root, resize):
+    """The sampler's intrinsics are CameraModel.resize then .crop of the stored ones, and equal the numpy
+    formulas to the last bit (after the float32 cast); windows are drawn per camera, top then left."""
+    seed, (h, w) = 7, (18, 24)
+    sd = SequenceDataset(dataset_root, obs_steps=2, crop=(h, w), resize=resize, train=True,
+                         generator=torch.Generator().manual_seed(seed))
+    ds = EpisodeDataset(dataset_root)
+    gen = torch.Generator().manual_seed(seed)
+    for idx in (0, 9, 31, 50):
+        s = sd[idx]
+        e, t = sd.locate(idx)
+        ep = ds.load_episode(e)
+        steps = np.clip(np.arange(t - 1, t + 1), 0, ep.num_steps - 1)
+        for c in sd.camera_names:
+            K = ep.cameras[c].intrinsics[steps]
+            cam = PinholeCamera(torch.from_numpy(K), width=W, height=H)
+            K_oracle = K
+            if resize is not None:
+                cam = cam.resize(*resize)
+                K_oracle = _resize_oracle(K, (H, W), resize)
+            top = int(torch.randint(0, cam.height - h + 1, (1,), generator=gen))
+            left = int(torch.randint(0, cam.width - w + 1, (1,), generator=gen))
+            got = s["obs"]["cameras"][c]["intrinsics"]
+            assert torch.equal(got, cam.crop(top, left, h, w).intrinsics.to(torch.float32))
+            assert np.array_equal(got.numpy(), _crop_oracle(K_oracle, top, left).astype(np.float32))
+            if resize is None:  # the coded pixels name the window
+                rgb = s["obs"]["cameras"][c]["rgb"].numpy()
+                assert (int(rgb[0, 1, 0, 0]), int(rgb[0, 2, 0, 0])) == (top, left)
+    ds.close()
+
+
+def test_sampler_resize_is_geotok_resize_image(dataset_root):
+    """Resized frames are geotok.cameras.image_ops.resize_image's (one resampler for the library and RAVEN)."""
+    sd = SequenceDataset(dataset_root, obs_steps=2, crop=None, resize=(20, 26), train=False)
+    ds = EpisodeDataset(dataset_root)
+    e, t = sd.locate(12)
+    frames = torch.from_numpy(ds.load_episode(e).cameras["front"].rgb[[t - 1, t]]).permute(0, 3, 1, 2)
+    cam = PinholeCamera(torch.from_numpy(ds.load_episode(e).cameras["front"].intrinsics[[t - 1, t]]), width=W, height=H)
+    expect, _ = resize_image(frames, cam, 20, 26)
+    assert torch.equal(sd[12]["obs"]["cameras"]["front"]["rgb"], expect)
+    ds.close()
 
 
 @st.composite
 def camera_and_window(draw):
     Hh, Ww = draw(st.integers(4, 120)), draw(st.integers(4, 120))
     h, w = draw(st.integers(1, Hh)), draw(st.integers(1, Ww))
-    top, left = draw(st.integers(0, Hh - h)), draw(st.integers(0, Ww - w))
     f = st.floats(5.0, 500.0)
-    K = np.array([[draw(f), draw(st.floats(-2, 2)), draw(st.floats(-10, Ww + 10))],
-                  [0.0, draw(f), draw(st.floats(-10, Hh + 10))], [0.0, 0.0, 1.0]])
+    K = np.array([[draw(f), draw(st.floats(-2, 2)), draw(st.floats(-0.5, Ww - 0.5))],
+                  [0.0, draw(f), draw(st.floats(-0.5, Hh - 0.5))], [0.0, 0.0, 1.0]])
     x = np.array([draw(st.floats(-3, 3)), draw(st.floats(-3, 3)), draw(st.floats(0.1, 10))])
-    return (Hh, Ww), (h, w), (top, left), K, x
+    return (Hh, Ww), (h, w), K, x
 
 
-@given(camera_and_window())
-def test_crop_intrinsics_property(args):
-    """A point projecting to (u, v) in the frame projects to (u - left, v - top) in the crop; pixels agree."""
-    (Hh, Ww), (h, w), (top, left), K, x = args
+@settings(max_examples=40, deadline=None)
+@given(camera_and_window(), st.sampled_from(["crop", "resize"]))
+def test_observation_crop_and_resize_keep_points_on_their_pixels(args, op):
+    """A point projecting to (u, v) in the frame projects to (u - left, v - top) in the centre crop and to
+    ((u + 1/2) W'/W - 1/2, ...) in the resized frame; the crop's pixels are the frame's."""
+    (Hh, Ww), (h, w), K, x = args
+    rgb = (np.arange(Hh * Ww * 3).reshape(Hh, Ww, 3) % 251).astype(np.uint8)
+    obs = {"cameras": {"c": {"rgb": rgb, "intrinsics": K, "extrinsics": np.eye(4), "model": "pinhole",
+                             "distortion": None}}, "robots": {}}
     uv = (K @ x)[:2] / x[2]
-    Kc = crop_intrinsics(K, top, left)
-    uvc = (Kc @ x)[:2] / x[2]
-    np.testing.assert_allclose(uvc, uv - [left, top], rtol=0, atol=1e-9 * (1 + np.abs(uv).max()))
-    img = np.arange(Hh * Ww * 3).reshape(Hh, Ww, 3)
-    crop = crop_image(img, top, left, (h, w))
-    i, j = h // 2, w // 2
-    np.testing.assert_array_equal(crop[i, j], img[top + i, left + j])
+    if op == "crop":
+        out = center_crop_observation(obs, (h, w))["cameras"]["c"]
+        top, left = (Hh - h) // 2, (Ww - w) // 2
+        expect = uv - [left, top]
+        np.testing.assert_array_equal(out["rgb"], rgb[top : top + h, left : left + w])
+    else:
+        out = resize_observation(obs, (h, w))["cameras"]["c"]
+        expect = (uv + 0.5) * [w / Ww, h / Hh] - 0.5
+        assert out["rgb"].shape == (h, w, 3) and out["rgb"].dtype == np.uint8
+    Kn = out["intrinsics"]
+    assert Kn.dtype == np.float64 and Kn.shape == (3, 3)
+    np.testing.assert_allclose((Kn @ x)[:2] / x[2], expect, rtol=0, atol=1e-9 * (1 + np.abs(uv).max()))
+    assert obs["cameras"]["c"]["rgb"] is rgb and obs["cameras"]["c"]["intrinsics"] is K  # inputs untouched
 
 
-@given(camera_and_window(), st.integers(2, 200), st.integers(2, 200))
-def test_resize_intrinsics_property(args, h2, w2):
-    """Resizing maps u + 1/2 -> (u + 1/2) * W'/W (pixel areas), and agrees with geotok's camera model."""
-    (Hh, Ww), _, _, K, x = args
-    uv = (K @ x)[:2] / x[2]
-    Kr = resize_intrinsics(K, (Hh, Ww), (h2, w2))
-    uvr = (Kr @ x)[:2] / x[2]
-    np.testing.assert_allclose(uvr, (uv + 0.5) * [w2 / Ww, h2 / Hh] - 0.5, atol=1e-9 * (1 + np.abs(uvr).max()))
-    back = resize_intrinsics(Kr, (h2, w2), (Hh, Ww))
-    np.testing.assert_allclose(back, K, atol=1e-9 * np.abs(K).max())
-
-
-@settings(max_examples=50)
-@given(camera_and_window())
-def test_crop_and_resize_agree_with_geotok_cameras(args):
-    cameras = pytest.importorskip("geotok.cameras.pinhole")
-    (Hh, Ww), (h, w), (top, left), K, _ = args
-    cam = cameras.PinholeCamera(torch.tensor(K), width=Ww, height=Hh, validate=False)
-    np.testing.assert_allclose(cam.crop(top, left, h, w).intrinsics.numpy(), crop_intrinsics(K, top, left), atol=1e-9)
-    np.testing.assert_allclose(cam.resize(h, w).intrinsics.numpy(), resize_intrinsics(K, (Hh, Ww), (h, w)), atol=1e-9)
-
-
-def test_resize_image_and_observation():
+def test_resize_observation_keeps_the_blob_under_its_point():
     img = np.zeros((40, 60, 3), np.uint8)
     img[20:22, 30:32] = 255  # a 2x2 block centred at (u, v) = (30.5, 20.5)
     K = np.array([[50.0, 0, 29.5], [0, 50.0, 19.5], [0, 0, 1]])
@@ -359,15 +403,12 @@ def test_resize_image_and_observation():
     Kr = out["cameras"]["c"]["intrinsics"]
     x = np.linalg.solve(K, [30.5, 20.5, 1.0])
     np.testing.assert_allclose((Kr @ x)[:2], centroid, atol=1e-6)
-    assert resize_image(np.zeros((2, 5, 8, 8, 3), np.uint8), (4, 4)).shape == (2, 5, 4, 4, 3)
-    with pytest.raises(ValueError, match="out_size: crop"):
-        center_crop_offsets((10, 10), (11, 5))
-    with pytest.raises(ValueError, match="top/left: window"):
-        crop_image(img, 30, 0, (20, 20))
+    with pytest.raises(ValueError, match="exceeds the image size"):
+        center_crop_observation(obs, (41, 5))
     with pytest.raises(TypeError, match="size: expected"):
         center_crop_observation(obs, "big")
-    t, l = random_crop_offsets((10, 12), (4, 4), np.random.default_rng(0))
-    assert 0 <= t <= 6 and 0 <= l <= 8
+    with pytest.raises(ValueError, match="obs_step: expected an observation dict"):
+        resize_observation({"robots": {}}, 4)
 
 
 # ------------------------------------------------------------------------------------------
