@@ -263,3 +263,23 @@ def test_repr_and_types(lift):
     assert isinstance(lift, RavenSimEnv)
     assert "Lift" in repr(lift)
     assert lift.camera_models == {"agentview": "pinhole", "robot0_eye_in_hand": "pinhole"}
+
+
+def test_a_seeded_reset_makes_one_render_context(lift, monkeypatch):
+    """A seeded reset rebuilds the scene; its render context is made once, already single-sampled (making
+    it a second time cost about 0.7 s per episode on a CPU renderer), and renders the same frames as an
+    environment made fresh with that seed."""
+    from robosuite.utils import binding_utils
+
+    made = []
+    original = binding_utils.MjRenderContext._set_mujoco_context_and_buffers
+    monkeypatch.setattr(binding_utils.MjRenderContext, "_set_mujoco_context_and_buffers",
+                        lambda self: (made.append(1), original(self))[1])
+    obs = lift.reset(seed=7)
+    assert len(made) == 1
+    assert lift.sim._render_context_offscreen.con.offSamples == 0
+    fresh = make("Lift", height=H, width=W, seed=7)
+    again = fresh.reset(seed=7)
+    fresh.close()
+    for name in lift.camera_names:
+        np.testing.assert_array_equal(obs["cameras"][name]["rgb"], again["cameras"][name]["rgb"])

@@ -288,12 +288,24 @@ class RavenSimEnv:
     def _configure_fast_render(self) -> None:
         import mujoco
 
-        ctx = self.env.sim._render_context_offscreen
         self.env.sim.model.vis.quality.offsamples = 0
+        if not getattr(self.env, "_raven_single_sample", False):
+            # every later model (a seeded reset rebuilds it) is single-sampled before robosuite makes its render
+            # context, so that context need not be made twice (each costs about 0.7 s on a CPU renderer)
+            initialize_sim = self.env._initialize_sim
+
+            def single_sampled_sim(*args: Any, **kwargs: Any) -> None:
+                initialize_sim(*args, **kwargs)
+                self.env.sim.model.vis.quality.offsamples = 0
+
+            self.env._initialize_sim = single_sampled_sim
+            self.env._raven_single_sample = True
+        ctx = self.env.sim._render_context_offscreen
         if ctx is not None:
-            ctx.gl_ctx.make_current()
-            ctx.con.free()
-            ctx._set_mujoco_context_and_buffers()
+            if ctx.con.offSamples != 0:  # made before the model was single-sampled: make it again
+                ctx.gl_ctx.make_current()
+                ctx.con.free()
+                ctx._set_mujoco_context_and_buffers()
             ctx.scn.flags[mujoco.mjtRndFlag.mjRND_REFLECTION] = 0
 
     def _render_opengl(self, camera_name: str, height: int, width: int) -> np.ndarray:
