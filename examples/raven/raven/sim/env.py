@@ -387,8 +387,8 @@ class RavenSimEnv:
     def _rebuild_model(self) -> None:
         """Reset with the model rebuilt, so everything robosuite draws when it builds the scene (Lift's and
         Stack's cube sizes, ...) comes from the generator just seeded: a seeded episode's initial state is a
-        function of its seed alone, whatever the process ran before. Costs a new render context (about 1.5 s
-        here). The cameras' poses and fields of view (moved by a viewpoint perturbation before the reset) are
+        function of its seed alone, whatever the process ran before. Costs a new model and render context (the
+        context made once: see ``_configure_fast_render``). The cameras' poses and fields of view (moved by a viewpoint perturbation before the reset) are
         kept; the arms' cached ids and controllers are looked up again."""
         model = self.env.sim.model
         cams = (model.cam_pos.copy(), model.cam_quat.copy(), model.cam_fovy.copy())
