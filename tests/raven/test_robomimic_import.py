@@ -21,7 +21,7 @@ pytest.importorskip("robosuite")
 h5py = pytest.importorskip("h5py")
 
 from raven.data import EpisodeDataset, SequenceDataset  # noqa: E402
-from raven.data.robomimic_import import RobomimicFile, import_robomimic, osc_targets_from_commands  # noqa: E402
+from raven.data.robomimic_import import RobomimicFile, import_robomimic  # noqa: E402
 
 pytestmark = [pytest.mark.sim, pytest.mark.slow]
 
@@ -181,7 +181,7 @@ def test_import_structure(imported):
 
 
 def test_projection_of_the_cube_lands_on_its_pixels(imported):
-    from raven.data.robomimic_import import make_env_from_env_args
+    from raven.sim.replay import make_env_from_env_args
 
     record, _, root, _ = imported
     ds = EpisodeDataset(root)
@@ -323,24 +323,3 @@ def test_input_errors(tmp_path):
     with pytest.raises(ValueError, match="cameras: expected distinct"):
         import_robomimic(bad, tmp_path / "o", cameras=["a", "a"])
 
-
-def test_osc_target_formula():
-    rng = np.random.default_rng(0)
-    from scipy.spatial.transform import Rotation
-
-    for _ in range(20):
-        p, R = rng.normal(size=3), Rotation.random(random_state=rng.integers(1 << 30)).as_matrix()
-        fp, fR = rng.normal(size=3), Rotation.random(random_state=rng.integers(1 << 30)).as_matrix()
-        cmd = rng.uniform(-1, 1, 6)
-        tp, tR = osc_targets_from_commands(cmd, p, R, fp, fR)
-        # in the frame B, the goal is the current pose moved by the scaled delta (robosuite's "achieved" update)
-        np.testing.assert_allclose(fR.T @ (tp - p), cmd[:3] * 0.05, atol=1e-12)
-        np.testing.assert_allclose(Rotation.from_matrix(fR.T @ tR @ R.T @ fR).as_rotvec(), cmd[3:] * 0.5, atol=1e-9)
-        ap, aR = osc_targets_from_commands(cmd, p, R, fp, fR, input_type="absolute")
-        np.testing.assert_allclose(fR.T @ (ap - fp), cmd[:3], atol=1e-12)
-        pp, pR = osc_targets_from_commands(cmd[:3], p, R, fp, fR)
-        np.testing.assert_allclose(pR, R)
-    with pytest.raises(ValueError, match="command: expected shape"):
-        osc_targets_from_commands(np.zeros(5), p, R, fp, fR)
-    with pytest.raises(ValueError, match="input_type"):
-        osc_targets_from_commands(np.zeros(6), p, R, fp, fR, input_type="velocity")

@@ -5,6 +5,7 @@
 - :mod:`raven.sim.tasks`    per-task defaults (cameras, step limits)
 - :mod:`raven.sim.experts`  scripted experts from privileged sim state
 - :mod:`raven.sim.collect`  parallel, resumable collection of successful expert episodes
+- :mod:`raven.sim.replay`   replay of recorded robosuite demonstrations: re-rendered cameras, absolute targets
 - :mod:`raven.sim.viewpoint`, :mod:`raven.sim.world_frame`  evaluation perturbations (camera viewpoint, world frame)
 
 Importing this package does not import robosuite; the submodules do when used.
