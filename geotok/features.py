@@ -29,14 +29,46 @@ import functools
 import operator
 import re
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, NamedTuple
 
 import torch
 from torch import Tensor
 
 from geotok.groups.reps import DirectSumRep, PointRep, Representation, ScalarRep, VectorRep, WignerDRep, prepare_wigner
 
-__all__ = ["FeatureType", "FeatureParts"]
+__all__ = ["FeatureType", "FeatureParts", "FeatureBlock"]
+
+
+class FeatureBlock(NamedTuple):
+    """One block of a feature layout: ``multiplicity`` contiguous channels of one kind.
+
+    Yielded by :meth:`FeatureType.blocks`, in layout order. The block takes the channels
+    ``slice`` of the last dimension, laid out as ``multiplicity`` contiguous groups of
+    :attr:`channel_dim` components (``x[..., block.slice].reshape(..., multiplicity, channel_dim)``).
+
+    Attributes:
+        kind: ``"scalars"``, ``"vectors"``, ``"points"`` or ``"irreps"`` (the kinds of
+            :mod:`geotok.groups.block_actions`).
+        slice: the block's channels in the last dimension.
+        multiplicity: the number of channels.
+        l: the degree of the rotation's action on one channel: 0 for scalars, 1 for vectors and
+            points, the irrep degree for irreps.
+    """
+
+    kind: str
+    slice: slice
+    multiplicity: int
+    l: int
+
+    @property
+    def channel_dim(self) -> int:
+        """Components per channel, ``2 l + 1`` (1, 3, 3 or ``2l+1``)."""
+        return 2 * self.l + 1
+
+    @property
+    def width(self) -> int:
+        """Channels the block takes in the last dimension, ``multiplicity * channel_dim``."""
+        return self.multiplicity * self.channel_dim
 
 
 def _check_count(value: Any, name: str) -> int:
@@ -235,14 +267,35 @@ class FeatureType:
         start = self.scalar_dim + self.vector_dim + self.point_dim
         return slice(start, start + self.irreps_dim)
 
+    def blocks(self) -> tuple[FeatureBlock, ...]:
+        """The non-empty blocks of the layout, in order: scalars, vectors, points, then each irrep degree.
+
+        Code that walks the layout (the representation, :meth:`split_heads`, the layer norm, the
+        fused attention) walks these.
+
+        Example::
+
+            >>> [(b.kind, b.slice, b.multiplicity) for b in FeatureType.parse("2s+1p+1x2e").blocks()]
+            [('scalars', slice(0, 2, None), 2), ('points', slice(2, 5, None), 1), ('irreps', slice(5, 10, None), 1)]
+        """
+        return self._blocks
+
+    @functools.cached_property
+    def _blocks(self) -> tuple[FeatureBlock, ...]:
+        kinds = [("scalars", self.scalars, 0), ("vectors", self.vectors, 1), ("points", self.points, 1)]
+        kinds += [("irreps", m, l) for l, m in self.irreps]
+        out, start = [], 0
+        for kind, m, l in kinds:
+            width = m * (2 * l + 1)
+            if width:
+                out.append(FeatureBlock(kind, slice(start, start + width), m, l))
+            start += width
+        return tuple(out)
+
     @property
     def irrep_slices(self) -> dict[int, slice]:
         """``{l: slice}`` of each irrep degree, in layout order."""
-        out, start = {}, self.irreps_slice.start
-        for l, m in self.irreps:
-            out[l] = slice(start, start + m * (2 * l + 1))
-            start += m * (2 * l + 1)
-        return out
+        return {b.l: b.slice for b in self.blocks() if b.kind == "irreps"}
 
     def irrep_slice(self, l: int) -> slice:
         """Slice of the degree-``l`` irreps. Raises ``KeyError`` if the type has none of degree ``l``."""
@@ -260,9 +313,12 @@ class FeatureType:
     @functools.cached_property
     def representation(self) -> DirectSumRep:
         """The group representation on features of this type (built once per type)."""
-        reps: list[Representation] = [ScalarRep(self.scalars), VectorRep(self.vectors), PointRep(self.points)]
-        reps += [WignerDRep(l, m) for l, m in self.irreps]
-        return DirectSumRep([r for r in reps if r.dim > 0])
+        kinds = {"scalars": ScalarRep, "vectors": VectorRep, "points": PointRep}
+        reps: list[Representation] = [
+            WignerDRep(b.l, b.multiplicity) if b.kind == "irreps" else kinds[b.kind](b.multiplicity)
+            for b in self.blocks()
+        ]
+        return DirectSumRep(reps)
 
     def check_features(self, x: Any, name: str = "features") -> Tensor:
         """Validate a feature tensor of this type and return it.
@@ -312,8 +368,9 @@ class FeatureType:
         self.check_features(x, "x")
         batch = tuple(x.shape[:-1])
         irreps = {
-            l: x[..., sl].reshape(*batch, m, 2 * l + 1)
-            for (l, m), sl in zip(self.irreps, self.irrep_slices.values())
+            b.l: x[..., b.slice].reshape(*batch, b.multiplicity, b.channel_dim)
+            for b in self.blocks()
+            if b.kind == "irreps"
         }
         return FeatureParts(
             scalars=x[..., self.scalar_slice],
@@ -425,12 +482,7 @@ class FeatureType:
         head = self.per_head(num_heads)
         self.check_features(x, "x")
         batch = tuple(x.shape[:-1])
-        widths = [self.scalar_dim, self.vector_dim, self.point_dim] + [m * (2 * l + 1) for l, m in self.irreps]
-        pieces, start = [], 0
-        for w in widths:
-            if w:
-                pieces.append(x[..., start:start + w].reshape(*batch, num_heads, w // num_heads))
-            start += w
+        pieces = [x[..., b.slice].reshape(*batch, num_heads, b.width // num_heads) for b in self.blocks()]
         if not pieces:
             return x.reshape(*batch, num_heads, 0)
         out = pieces[0] if len(pieces) == 1 else torch.cat(pieces, dim=-1)
@@ -450,12 +502,7 @@ class FeatureType:
         head = self.per_head(num_heads)
         head.check_features(x, "x")
         batch = tuple(x.shape[:-2])
-        widths = [head.scalar_dim, head.vector_dim, head.point_dim] + [m * (2 * l + 1) for l, m in head.irreps]
-        pieces, start = [], 0
-        for w in widths:
-            if w:
-                pieces.append(x[..., start:start + w].reshape(*batch, num_heads * w))
-            start += w
+        pieces = [x[..., b.slice].reshape(*batch, num_heads * b.width) for b in head.blocks()]
         if not pieces:
             return x.reshape(*batch, 0)
         return pieces[0] if len(pieces) == 1 else torch.cat(pieces, dim=-1)

@@ -8,6 +8,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from geotok import FeatureParts, FeatureType
+from geotok.features import FeatureBlock
 from geotok.groups import SE3, DirectSumRep, PointRep, ScalarRep, VectorRep, WignerDRep
 from geotok.testing import assert_equivariant, by_representation
 from geotok.testing import strategies as gst
@@ -132,6 +133,37 @@ def test_layout_and_slices():
     assert parts.points.tolist() == [[5, 6, 7], [8, 9, 10]]
     assert parts.irreps[2].tolist() == [[11, 12, 13, 14, 15]]
     assert parts.irreps[1].tolist() == [[16, 17, 18], [19, 20, 21]]
+
+
+def test_blocks_of_a_layout():
+    ft = FeatureType.parse("2s+1v+2p+1x2e+2x1o")
+    blocks = ft.blocks()
+    assert [(b.kind, b.slice, b.multiplicity, b.l) for b in blocks] == [
+        ("scalars", slice(0, 2), 2, 0),
+        ("vectors", slice(2, 5), 1, 1),
+        ("points", slice(5, 11), 2, 1),
+        ("irreps", slice(11, 16), 1, 2),
+        ("irreps", slice(16, 22), 2, 1),
+    ]
+    assert [b.channel_dim for b in blocks] == [1, 3, 3, 5, 3]
+    assert FeatureType.parse("3p").blocks() == (FeatureBlock("points", slice(0, 9), 3, 1),)
+    assert FeatureType().blocks() == ()
+
+
+@given(gst.feature_types(max_multiplicity=3, max_degree=3))
+def test_blocks_tile_the_layout_and_carry_the_action(ft):
+    """The blocks are the non-empty kinds in layout order, tile [0, dim) and act like the representation."""
+    blocks = ft.blocks()
+    assert all(b.multiplicity > 0 for b in blocks)
+    assert [b.slice.start for b in blocks] == [0] + [b.slice.stop for b in blocks[:-1]]
+    assert (blocks[-1].slice.stop if blocks else 0) == ft.dim
+    assert all(b.width == b.slice.stop - b.slice.start == b.multiplicity * (2 * b.l + 1) for b in blocks)
+    order = {"scalars": 0, "vectors": 1, "points": 2, "irreps": 3}
+    assert [order[b.kind] for b in blocks] == sorted(order[b.kind] for b in blocks)
+    assert [(b.l, b.multiplicity) for b in blocks if b.kind == "irreps"] == list(ft.irreps)
+    named = {"scalars": ft.scalar_slice, "vectors": ft.vector_slice, "points": ft.point_slice}
+    assert all(b.slice == named[b.kind] for b in blocks if b.kind != "irreps")
+    assert [r.dim for r in ft.representation.reps] == [b.width for b in blocks]
 
 
 @given(feature_types(), gst.batch_shapes(max_dims=3, max_side=3))

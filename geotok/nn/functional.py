@@ -8,7 +8,8 @@ other code can reuse the pieces. The conventions are those of :mod:`geotok` (see
 A per-head tensor has the layout ``(..., N, heads, head_dim)`` and each head's slice is laid out by
 a per-head feature type ``[scalars s | vectors v*3 | points p*3 | irreps ...]``. The feature type is
 anything with the attributes ``scalars``, ``vectors``, ``points``, ``irreps`` (a tuple of
-``(l, multiplicity)`` pairs) and ``dim``, e.g. :class:`geotok.FeatureType`.
+``(l, multiplicity)`` pairs), ``dim`` and the layout's blocks (:meth:`geotok.FeatureType.blocks`),
+e.g. :class:`geotok.FeatureType`.
 
 GTA in one formula (Miyato et al. 2023; RAVEN section 3), for query ``i`` and key ``j``:
 
@@ -31,12 +32,13 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
-from typing import Protocol
+from typing import Protocol, Sequence
 
 import torch
 import torch.nn.functional as F
 from torch import Tensor
 
+from geotok.features import FeatureBlock
 from geotok.groups.block_actions import act_rows
 from geotok.groups.reps import wigner_d
 
@@ -73,10 +75,12 @@ class HeadTypeLike(Protocol):
     @property
     def dim(self) -> int: ...
 
+    def blocks(self) -> Sequence[FeatureBlock]: ...
+
 
 def _irreps_wigner(rotation: Tensor, head_type: HeadTypeLike) -> dict[int, Tensor]:
     """``{l: D_l(R)}`` for the irreps degrees of ``head_type`` (exact, see :func:`geotok.groups.reps.wigner_d`)."""
-    return {int(l): wigner_d(int(l), rotation) for l, m in head_type.irreps if m > 0 and l > 0}
+    return {b.l: wigner_d(b.l, rotation) for b in head_type.blocks() if b.kind == "irreps"}
 
 
 # ----------------------------------------------------------------------------------------------
@@ -528,50 +532,27 @@ def gta_attention(
 # ----------------------------------------------------------------------------------------------
 
 
-def _kinds(head_type: HeadTypeLike) -> list[tuple[str, int, int, int]]:
-    """``(kind, offset in a head, channels per head, components per channel)`` for each kind."""
-    out: list[tuple[str, int, int, int]] = []
-    off = 0
-    if head_type.scalars:
-        out.append(("s", off, head_type.scalars, 1))
-    off += head_type.scalars
-    if head_type.vectors:
-        out.append(("v", off, head_type.vectors, 3))
-    off += 3 * head_type.vectors
-    if head_type.points:
-        out.append(("p", off, head_type.points, 3))
-    off += 3 * head_type.points
-    for l, m in head_type.irreps:
-        if m:  # degree 0 is invariant like the scalars
-            out.append(("s" if int(l) == 0 else f"l{int(l)}", off, m, 2 * int(l) + 1))
-        off += m * (2 * int(l) + 1)
-    return out
-
-
-_BLOCK_KINDS = {"s": "scalars", "v": "vectors", "p": "points"}
-
-
-def _act(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor]) -> Tensor:
-    """rho(g) on one kind's channels ``(M, rows, comp)`` -> same shape (row-vector form).
+def _act(block: FeatureBlock, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor]) -> Tensor:
+    """rho(g) on one block's channels ``(M, rows, comp)`` -> same shape (row-vector form).
 
     The action is :func:`geotok.groups.block_actions.act_rows`, the one the representations use.
     """
-    if kind in _BLOCK_KINDS:
-        return act_rows(_BLOCK_KINDS[kind], x, rot, trans)
-    return act_rows("irreps", x, wigner=wig[int(kind[1:])])
+    if block.kind == "irreps":
+        return act_rows("irreps", x, wigner=wig[block.l])
+    return act_rows(block.kind, x, rot, trans)
 
 
-def _act_inverse(kind: str, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor]) -> Tensor:
-    """rho(g)^-1 on one kind's channels ``(M, rows, comp)`` (``R^T v``, ``R^T p - R^T t``, ``D^T x``).
+def _act_inverse(block: FeatureBlock, x: Tensor, rot: Tensor, trans: Tensor, wig: dict[int, Tensor]) -> Tensor:
+    """rho(g)^-1 on one block's channels ``(M, rows, comp)`` (``R^T v``, ``R^T p - R^T t``, ``D^T x``).
 
     Points are moved by the inverse element ``(R^T, -R^T t)``, which keeps one fused multiply-add
     per token (``rho(g^-1) = rho(g)^-1``).
     """
-    if kind == "p":
+    if block.kind == "points":
         return act_rows("points", x, rot.transpose(1, 2), -(trans[:, None, :] @ rot)[:, 0])
-    if kind in _BLOCK_KINDS:
-        return act_rows(_BLOCK_KINDS[kind], x, rot, inverse=True)
-    return act_rows("irreps", x, wigner=wig[int(kind[1:])], inverse=True)
+    if block.kind == "irreps":
+        return act_rows("irreps", x, wigner=wig[block.l], inverse=True)
+    return act_rows(block.kind, x, rot, inverse=True)
 
 
 @dataclass(frozen=True, eq=False)
@@ -640,12 +621,13 @@ def _flat_wigner(rot: Tensor, head_type: HeadTypeLike) -> dict[int, Tensor]:
     return {l: d.reshape(m, 2 * l + 1, 2 * l + 1) for l, d in _irreps_wigner(rot, head_type).items()}
 
 
-def _sizes(head_type: HeadTypeLike) -> tuple[list[tuple[str, int, int, int]], list[int]]:
-    kinds = _kinds(head_type)
-    sizes = [count * comp for _, _, count, comp in kinds]
+def _sizes(head_type: HeadTypeLike) -> tuple[tuple[FeatureBlock, ...], list[int]]:
+    """The blocks of one head (:meth:`geotok.FeatureType.blocks`) and their widths."""
+    blocks = tuple(head_type.blocks())
+    sizes = [b.width for b in blocks]
     if sum(sizes) != head_type.dim:
-        raise ValueError(f"head_type: its parts do not add up to its dim {head_type.dim}")
-    return kinds, sizes
+        raise ValueError(f"head_type: expected blocks that add up to its dim {head_type.dim}, got {sum(sizes)} channels")
+    return blocks, sizes
 
 
 def _project(
@@ -655,7 +637,7 @@ def _project(
     frames: tuple[Tensor, Tensor],
     wig: dict[int, Tensor],
     heads: int,
-    kinds: list[tuple[str, int, int, int]],
+    blocks: tuple[FeatureBlock, ...],
     sizes: list[int],
 ) -> list[list[Tensor]]:
     """Kind-major projection of ``len(weights)`` stacked maps, moved to the world.
@@ -677,9 +659,9 @@ def _project(
     m = y.shape[0]
     out: list[list[Tensor]] = [[] for _ in range(copies)]
     # split (not slice): autograd joins the gradients with one cat instead of zero-filled copies
-    for (kind, _, count, comp), w, block in zip(kinds, sizes, y.split([copies * heads * w for w in sizes], dim=1)):
-        if kind != "s":
-            block = _act(kind, block.reshape(m, copies * heads * count, comp), *frames, wig)
+    for blk, w, block in zip(blocks, sizes, y.split([copies * heads * w for w in sizes], dim=1)):
+        if blk.kind != "scalars":
+            block = _act(blk, block.reshape(m, copies * heads * blk.multiplicity, blk.channel_dim), *frames, wig)
         block = block.reshape(m, copies, heads, w)
         for c, t in enumerate(block.unbind(dim=1) if copies > 1 else (block[:, 0],)):
             out[c].append(t)
@@ -725,8 +707,8 @@ def _fold_key_parts(parts: list[Tensor], p_kind: int | None, distance: bool, wid
     return _assemble(parts, width, extra)
 
 
-def _point_kind(kinds: list[tuple[str, int, int, int]]) -> int | None:
-    return next((i for i, kd in enumerate(kinds) if kd[0] == "p"), None)
+def _point_block(blocks: tuple[FeatureBlock, ...]) -> int | None:
+    return next((i for i, b in enumerate(blocks) if b.kind == "points"), None)
 
 
 def _check_similarity(point_similarity: str) -> None:
@@ -777,7 +759,7 @@ def gta_fold_keys(
     if key_mask is None and nk == 0:  # an empty key set: every row sees no key (zeros, see visible_rows)
         key_mask = torch.zeros(b, 0, dtype=torch.bool, device=key_features.device)
     heads = num_heads
-    kinds, sizes = _sizes(head_type)
+    blocks, sizes = _sizes(head_type)
     distance = point_similarity == "distance" and head_type.points > 0
     xk, rk, tk = _sanitize(key_features, key_rotation, key_translation, key_mask)
     ref = None
@@ -786,9 +768,9 @@ def gta_fold_keys(
         tk = tk - ref
     frames = rk.reshape(b * nk, 3, 3), tk.reshape(b * nk, 3)
     width = folded_width(head_type, point_similarity)
-    p_kind = _point_kind(kinds)
+    p_kind = _point_block(blocks)
     k_parts, v_parts = _project(
-        xk, [k_weight, v_weight], [k_bias, v_bias], frames, _flat_wigner(rk, head_type), heads, kinds, sizes
+        xk, [k_weight, v_weight], [k_bias, v_bias], frames, _flat_wigner(rk, head_type), heads, blocks, sizes
     )
     kf = _fold_key_parts(k_parts, p_kind, distance, width).view(b, nk, heads, width).transpose(1, 2)
     vf = _assemble(v_parts, width).view(b, nk, heads, width).transpose(1, 2)
@@ -857,10 +839,10 @@ def gta_multi_head_attention(
         raise ValueError(f"query_features: expected shape (B, N, C), got {tuple(query_features.shape)}")
     b, nq, _ = query_features.shape
     heads, dh = num_heads, head_type.dim
-    kinds, sizes = _sizes(head_type)
+    blocks, sizes = _sizes(head_type)
     distance = point_similarity == "distance" and head_type.points > 0
     width = folded_width(head_type, point_similarity)
-    p_kind = _point_kind(kinds)
+    p_kind = _point_block(blocks)
     gamma = _gamma(distance_scale, heads, query_features) if distance else None
     self_attn = key_features is None and folded_keys is None
 
@@ -873,7 +855,7 @@ def gta_multi_head_attention(
         fq = rq.reshape(b * nq, 3, 3), tq.reshape(b * nq, 3)
         wq = _flat_wigner(rq, head_type)
         q_parts, k_parts, v_parts = _project(
-            xq, [q_weight, k_weight, v_weight], [q_bias, k_bias, v_bias], fq, wq, heads, kinds, sizes  # type: ignore[list-item]
+            xq, [q_weight, k_weight, v_weight], [q_bias, k_bias, v_bias], fq, wq, heads, blocks, sizes  # type: ignore[list-item]
         )
         nk = nq
         kf = _fold_key_parts(k_parts, p_kind, distance, width).view(b, nk, heads, width).transpose(1, 2)
@@ -917,7 +899,7 @@ def gta_multi_head_attention(
             tq = tq - folded_keys.reference
         fq = rq.reshape(b * nq, 3, 3), tq.reshape(b * nq, 3)
         wq = _flat_wigner(rq, head_type)
-        (q_parts,) = _project(xq, [q_weight], [q_bias], fq, wq, heads, kinds, sizes)
+        (q_parts,) = _project(xq, [q_weight], [q_bias], fq, wq, heads, blocks, sizes)
     if causal and nq != nk:
         raise ValueError(f"causal: expected as many queries as keys, got {nq} and {nk}")
     qf = _fold_query_parts(q_parts, p_kind, gamma, width).view(b, nq, heads, width).transpose(1, 2)
@@ -930,9 +912,10 @@ def gta_multi_head_attention(
 
     local: list[Tensor] = []
     o_parts = o.split(sizes + ([width - dh] if width > dh else []), dim=-1)
-    for (kind, _, count, comp), w, ok in zip(kinds, sizes, o_parts):
-        if kind != "s":
-            ok = _act_inverse(kind, ok.reshape(b * nq, heads * count, comp), *fq, wq).view(b * nq, heads, w)
+    for blk, w, ok in zip(blocks, sizes, o_parts):
+        if blk.kind != "scalars":
+            ok = _act_inverse(blk, ok.reshape(b * nq, heads * blk.multiplicity, blk.channel_dim), *fq, wq)
+            ok = ok.view(b * nq, heads, w)
         local.append(ok)
     o_local = local[0] if len(local) == 1 else torch.cat(local, dim=-1)  # (M, H, dh): per-head layout again
     out = F.linear(o_local.reshape(b, nq, heads * dh), out_weight, out_bias)

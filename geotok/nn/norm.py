@@ -46,17 +46,7 @@ class GeometricLayerNorm(nn.Module):
         self.eps = float(eps)
         self.elementwise_affine = elementwise_affine
         # (start, multiplicity, width of one channel) for every group normalized by the RMS of norms
-        groups: list[tuple[int, int, int]] = []
-        off = ft.scalars
-        if ft.vectors:
-            groups.append((off, ft.vectors, 3))
-        off += 3 * ft.vectors
-        if ft.points:
-            groups.append((off, ft.points, 3))
-        off += 3 * ft.points
-        for l, m in ft.irreps:
-            groups.append((off, m, 2 * l + 1))
-            off += m * (2 * l + 1)
+        groups = [(b.slice.start, b.multiplicity, b.channel_dim) for b in ft.blocks() if b.kind != "scalars"]
         self._groups = tuple(groups)
         # The fused path (one reduction and one expansion for all groups together) works on the geometric part
         # x[..., scalars:] of width D: `_mean_matrix (D, G)` averages the squared components of group g's channels
