@@ -4,6 +4,6 @@
 # write the loss curve and rollout videos (under runs/demo/). Arguments go to examples/raven/demo.py.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-bash scripts/setup.sh
+bash scripts/setup.sh raven,sim,viz  # only what the demo needs; the test command adds the rest
 export MUJOCO_GL=${MUJOCO_GL:-egl} PYOPENGL_PLATFORM=${PYOPENGL_PLATFORM:-egl}
 exec .venv/bin/python examples/raven/demo.py "$@"
