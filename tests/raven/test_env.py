@@ -7,10 +7,12 @@ import pytest
 
 pytest.importorskip("robosuite")
 
+import torch  # noqa: E402
 from scipy.spatial.transform import Rotation  # noqa: E402
 
+from geotok.groups import matrix_to_quat_wxyz, quat_wxyz_to_matrix  # noqa: E402
 from raven.sim import cameras as C  # noqa: E402
-from raven.sim.env import RavenSimEnv, make, matrix_to_quat_wxyz, quat_wxyz_to_matrix  # noqa: E402
+from raven.sim.env import RavenSimEnv, make  # noqa: E402
 
 H, W = 40, 48
 
@@ -30,7 +32,7 @@ def lift_fast():
 
 
 def _target(pos, rot, gripper=-1.0):
-    return {"target_pos": np.asarray(pos, float), "target_quat_wxyz": matrix_to_quat_wxyz(rot), "gripper": [gripper]}
+    return {"target_pos": np.asarray(pos, float), "target_quat_wxyz": matrix_to_quat_wxyz(torch.as_tensor(rot, dtype=torch.float64)).numpy(), "gripper": [gripper]}
 
 
 def test_observation_contract(lift):
@@ -52,7 +54,7 @@ def test_observation_contract(lift):
     # the EE pose is the grip site's, the frame the OSC drives; robosuite reports it in xyzw as eef_quat_site
     site = lift.env.robots[0].eef_site_id["right"]
     np.testing.assert_allclose(rob["eef_pos"], lift.sim.data.site_xpos[site], atol=1e-12)
-    np.testing.assert_allclose(quat_wxyz_to_matrix(q), lift.sim.data.site_xmat[site].reshape(3, 3), atol=1e-9)
+    np.testing.assert_allclose(quat_wxyz_to_matrix(torch.as_tensor(q)).numpy(), lift.sim.data.site_xmat[site].reshape(3, 3), atol=1e-9)
     rs = lift.env._get_observations(force_update=True)
     xyzw = rs["robot0_eef_quat_site"]
     assert abs(abs(np.dot(q, xyzw[[3, 0, 1, 2]])) - 1.0) < 1e-6

@@ -7,9 +7,14 @@ import math
 
 import numpy as np
 import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
+from geotok.groups import SE3
+from geotok.testing import strategies as gst
 from raven.eval.stats import SuccessRate, wilson_interval
-from raven.eval.video import draw_trajectory, project_world_points
+from raven.eval.video import draw_trajectory, project_targets
 from raven.sim.viewpoint import ViewpointRange, optical_axis_pivot, orbit_pose
 from raven.sim.world_frame import random_world_transform, transform_action, transform_observation
 
@@ -52,19 +57,35 @@ def test_success_rate_from_outcomes():
 
 
 # ------------------------------------------------------------------ projection for the video overlay
-def test_project_world_points_inverts_backprojection():
+def test_project_targets_inverts_backprojection():
+    """Pixels back-projected to world points (numpy, independent of geotok) project back onto themselves."""
     rng = np.random.default_rng(0)
     K = np.array([[100.0, 0, 41.5], [0, 100.0, 41.5], [0, 0, 1]])
     T = random_world_transform(rng, 2.0)
+    camera = {"rgb": np.zeros((84, 84, 3), np.uint8), "intrinsics": K, "extrinsics": T, "model": "pinhole",
+              "distortion": None}
     pixels = rng.uniform(0, 83, size=(20, 2))
     depth = rng.uniform(0.5, 3.0, size=20)
     rays = np.linalg.solve(K, np.c_[pixels, np.ones(20)].T).T * depth[:, None]
     world = rays @ T[:3, :3].T + T[:3, 3]
-    projected, visible = project_world_points(world, K, T)
-    assert visible.all()
+    projected, visible = project_targets(world, camera)
+    assert visible.all() and projected.dtype == np.float64
     np.testing.assert_allclose(projected, pixels, atol=1e-9)
     behind = T[:3, 3] - T[:3, 2]  # one metre behind the camera
-    assert not project_world_points(behind[None], K, T)[1][0]
+    assert not project_targets(behind[None], camera)[1][0]
+
+
+def test_project_targets_uses_the_camera_model():
+    """A fisheye camera projects through its lens: the pixel lies at theta_d(theta) from the principal point."""
+    K = np.array([[80.0, 0, 47.5], [0, 80.0, 35.5], [0, 0, 1]])
+    k = np.array([0.05, -0.01, 0.002, -0.0003])
+    camera = {"rgb": np.zeros((72, 96, 3), np.uint8), "intrinsics": K, "extrinsics": np.eye(4), "model": "fisheye",
+              "distortion": k}
+    theta = 0.6  # incidence angle of a point in the x-z plane
+    point = np.array([[np.sin(theta), 0.0, np.cos(theta)]])
+    (u, v), = project_targets(point, camera)[0]
+    theta_d = theta * (1 + k[0] * theta**2 + k[1] * theta**4 + k[2] * theta**6 + k[3] * theta**8)
+    np.testing.assert_allclose([u, v], [47.5 + 80.0 * theta_d, 35.5], atol=1e-9)
 
 
 def test_draw_trajectory_marks_pixels():
@@ -98,6 +119,43 @@ def test_transform_observation_moves_poses_only():
     assert min(np.abs(q0 - q1).max(), np.abs(q0 + q1).max()) < 1e-12
 
 
+@settings(max_examples=20, deadline=None)
+@given(g=gst.se3_elements(dtype=torch.float64, max_translation=10.0), seed=st.integers(0, 2**16))
+def test_transform_observation_is_one_action_on_steps_and_batches(g, seed):
+    """The same g moves a numpy step and a (B, ...) tensor batch alike (the evaluation's and the tests' inputs),
+    as an action: positions R p + t, extrinsics g M, orientations R_g R; and (g2 g1) acts as g2 after g1."""
+    rng = np.random.default_rng(seed)
+    steps = [_fake_obs(rng) for _ in range(3)]
+    stack = lambda get: torch.as_tensor(np.stack([get(s) for s in steps]))  # noqa: E731
+    batch = {"cameras": {"cam": {k: stack(lambda s, k=k: s["cameras"]["cam"][k]) for k in ("rgb", "intrinsics", "extrinsics")}},
+             "robots": {"robot0": {k: stack(lambda s, k=k: s["robots"]["robot0"][k]) for k in ("eef_pos", "eef_quat_wxyz", "gripper")}}}
+    moved = transform_observation(batch, g)
+    R, t, G = g.rotation.numpy(), g.translation.numpy(), g.as_matrix().numpy()
+    scale = 1e-12 * (1 + np.abs(t).max())
+    for i, step in enumerate(steps):
+        one = transform_observation(step, G)  # numpy in, numpy out
+        cam, rob = one["cameras"]["cam"], one["robots"]["robot0"]
+        np.testing.assert_allclose(cam["extrinsics"], G @ step["cameras"]["cam"]["extrinsics"], rtol=0, atol=scale)
+        np.testing.assert_allclose(rob["eef_pos"], R @ step["robots"]["robot0"]["eef_pos"] + t, rtol=0, atol=scale)
+        R_before = SE3.from_pos_quat_wxyz(torch.zeros(3, dtype=torch.float64), torch.as_tensor(step["robots"]["robot0"]["eef_quat_wxyz"])).rotation
+        R_after = SE3.from_pos_quat_wxyz(torch.zeros(3, dtype=torch.float64), torch.as_tensor(rob["eef_quat_wxyz"])).rotation
+        np.testing.assert_allclose(R_after.numpy(), R @ R_before.numpy(), rtol=0, atol=1e-12)
+        assert rob["eef_quat_wxyz"][0] >= 0 and cam["rgb"] is not step["cameras"]["cam"]["rgb"]
+        np.testing.assert_array_equal(cam["intrinsics"], step["cameras"]["cam"]["intrinsics"])
+        for k in ("extrinsics",):
+            np.testing.assert_allclose(moved["cameras"]["cam"][k][i].numpy(), cam[k], rtol=0, atol=scale)
+        for k in ("eef_pos", "eef_quat_wxyz", "gripper"):
+            np.testing.assert_allclose(moved["robots"]["robot0"][k][i].numpy(), rob[k], rtol=0, atol=scale)
+    assert isinstance(moved["cameras"]["cam"]["extrinsics"], torch.Tensor)
+    g2 = SE3.random((), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
+    twice = transform_observation(transform_observation(batch, g), g2)
+    once = transform_observation(batch, g2 @ g)
+    torch.testing.assert_close(twice["robots"]["robot0"]["eef_pos"], once["robots"]["robot0"]["eef_pos"], rtol=0,
+                               atol=1e-10 * (1 + float(np.abs(t).max())))
+    torch.testing.assert_close(twice["cameras"]["cam"]["extrinsics"], once["cameras"]["cam"]["extrinsics"], rtol=0,
+                               atol=1e-10 * (1 + float(np.abs(t).max())))
+
+
 def test_transform_action_round_trip_and_validation():
     rng = np.random.default_rng(2)
     g = random_world_transform(rng)
@@ -106,8 +164,10 @@ def test_transform_action_round_trip_and_validation():
     np.testing.assert_allclose(back["robot0"]["target_pos"], action["robot0"]["target_pos"], atol=1e-12)
     bad = np.eye(4)
     bad[:3, :3] *= 2.0
-    with pytest.raises(ValueError, match="g must"):
+    with pytest.raises(ValueError, match=r"g: expected a \(4, 4\) rigid transform"):
         transform_action(action, bad)
+    with pytest.raises(ValueError, match=r"g: expected a \(4, 4\) rigid transform, got shape \(3, 3\)"):
+        transform_action(action, np.eye(3))
 
 
 # ------------------------------------------------------------------ viewpoint orbit (pure functions)

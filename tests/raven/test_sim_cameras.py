@@ -15,8 +15,12 @@ import pytest
 
 pytest.importorskip("robosuite")
 
+import torch  # noqa: E402
+
+from geotok.cameras import PinholeCamera  # noqa: E402
+from geotok.groups import SE3, matrix_to_quat_wxyz  # noqa: E402
 from raven.sim import cameras as C  # noqa: E402
-from raven.sim.env import make, matrix_to_quat_wxyz  # noqa: E402
+from raven.sim.env import make  # noqa: E402
 
 H, W = 72, 96  # not square: catches a swapped height / width
 
@@ -28,6 +32,14 @@ def env():
     e.close()
 
 
+def _project(points, K, E, width=W, height=H):
+    """geotok's projection of world points with the reported parameters: ``(uv (..., 2), depth (...))``."""
+    lens = PinholeCamera(torch.as_tensor(np.asarray(K, dtype=np.float64)), width=width, height=height)
+    x = SE3.from_matrix(torch.as_tensor(np.asarray(E, dtype=np.float64))).inverse().transform_points(
+        torch.as_tensor(np.asarray(points, dtype=np.float64)))
+    return lens.project(x)[0].numpy(), x[..., 2].numpy()
+
+
 def _cube_geoms(env) -> list[int]:
     m = env.sim.model
     return [i for i in range(m.ngeom) if m.body_id2name(m.geom_bodyid[i]) == env.env.cube.root_body]
@@ -36,7 +48,7 @@ def _cube_geoms(env) -> list[int]:
 def _check_projection(env, obs, camera: str) -> None:
     cam = obs["cameras"][camera]
     cube = np.array(env.sim.data.body_xpos[env.env.cube_body_id])
-    (u, v), depth = C.project_points(cube, cam["intrinsics"], cam["extrinsics"])
+    (u, v), depth = _project(cube, cam["intrinsics"], cam["extrinsics"])
     assert depth > 0.05, f"{camera}: the cube is behind the camera"
     seg = C.render_segmentation(env.sim, camera, H, W)
     mask = np.isin(seg, _cube_geoms(env))
@@ -92,7 +104,7 @@ def test_projection_after_the_arm_moved(env):
     target = pos + np.array([0.05, 0.04, -0.06])
     c, s = np.cos(0.4), np.sin(0.4)
     target_rot = np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]]) @ rot
-    action = {"robot0": {"target_pos": target, "target_quat_wxyz": matrix_to_quat_wxyz(target_rot), "gripper": [-1.0]}}
+    action = {"robot0": {"target_pos": target, "target_quat_wxyz": matrix_to_quat_wxyz(torch.as_tensor(target_rot)).numpy(), "gripper": [-1.0]}}
     for _ in range(25):
         obs, *_ = env.step(action)
     T_wrist = obs["cameras"]["robot0_eye_in_hand"]["extrinsics"]
@@ -152,12 +164,9 @@ def test_bad_arguments(env):
         C.camera_intrinsics(env.sim, "agentview", 0, W)
     with pytest.raises(TypeError, match="width"):
         C.camera_intrinsics(env.sim, "agentview", H, 84.0)
-    with pytest.raises(ValueError, match="points"):
-        C.project_points(np.zeros(2), np.eye(3), np.eye(4))
 
 
 # ---------------------------------------------------------------------- properties (no simulator)
-import torch  # noqa: E402
 from hypothesis import given, settings  # noqa: E402
 from hypothesis import strategies as st  # noqa: E402
 
@@ -182,30 +191,14 @@ def test_projection_is_invariant_to_a_global_rigid_motion(g, cam, seed):
     points = local @ T[:3, :3].T + T[:3, 3]
 
     def project(x, T_):
-        uv, depth = C.project_points(x.numpy(), K, T_.numpy())
+        uv, depth = _project(x.numpy(), K, T_.numpy(), width=200, height=200)
         return torch.from_numpy(np.concatenate([uv, depth[:, None]], axis=1))
 
     assert_invariant(project, (torch.from_numpy(points), torch.from_numpy(T)), (transform_points, _pose_matrix_action),
                      g=g, rtol=1e-9, atol=1e-7)
-    uv, depth = C.project_points(points, K, T)
+    uv, depth = _project(points, K, T, width=200, height=200)
     np.testing.assert_allclose(depth, local[:, 2], rtol=1e-9, atol=1e-9)
     np.testing.assert_allclose(uv, (local[:, :2] / local[:, 2:]) * K.diagonal()[:2] + K[:2, 2], rtol=1e-9, atol=1e-7)
-
-
-@given(q=gst.unit_quaternions(order="wxyz"))
-def test_quaternion_conversions_round_trip_canonical(q):
-    from raven.sim.env import matrix_to_quat_wxyz, quat_wxyz_to_matrix
-
-    q = q.numpy()
-    R = quat_wxyz_to_matrix(q)
-    np.testing.assert_allclose(R.T @ R, np.eye(3), atol=1e-12)
-    back = matrix_to_quat_wxyz(R)
-    assert back[0] >= 0
-    if abs(q[0]) > 1e-6:
-        np.testing.assert_allclose(back, q if q[0] >= 0 else -q, atol=1e-9)
-    else:  # a half turn: q and -q both have w = 0
-        assert min(np.abs(back - q).max(), np.abs(back + q).max()) < 1e-9
-    np.testing.assert_allclose(quat_wxyz_to_matrix(back), R, atol=1e-12)
 
 
 @given(st.integers(min_value=1, max_value=64), st.integers(min_value=1, max_value=64))

@@ -19,6 +19,9 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import torch
+
+from geotok.groups import matrix_to_quat_wxyz
 
 __all__ = ["render", "make_episode", "write_synthetic_dataset"]
 
@@ -46,10 +49,9 @@ def _look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndar
 
 
 def _quat_wxyz(R: np.ndarray) -> np.ndarray:
-    w = np.sqrt(max(1e-12, 1.0 + R[0, 0] + R[1, 1] + R[2, 2])) / 2
-    q = np.array([w, (R[2, 1] - R[1, 2]) / (4 * w), (R[0, 2] - R[2, 0]) / (4 * w), (R[1, 0] - R[0, 1]) / (4 * w)])
-    q = q / np.linalg.norm(q)
-    return q if q[0] >= 0 else -q
+    """float64 ``(w, x, y, z)``, ``w >= 0``, of a rotation matrix: geotok's conversion, right at every angle
+    (the gripper's frame, z pointing down, is a half turn)."""
+    return matrix_to_quat_wxyz(torch.as_tensor(R, dtype=torch.float64)).numpy()
 
 
 def intrinsics(size: int = IMAGE_SIZE, fovy_deg: float = 60.0) -> np.ndarray:

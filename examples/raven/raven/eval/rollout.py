@@ -114,7 +114,7 @@ def run_episode(
     perturber: Any = None,
 ) -> EpisodeResult:
     """Roll out one seeded episode; optionally write a video with the predicted trajectory drawn in."""
-    from raven.eval.video import draw_trajectory, project_world_points, write_video
+    from raven.eval.video import draw_trajectory, project_targets, write_video
 
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -139,7 +139,7 @@ def run_episode(
             image = camera["rgb"]
             if chunk:
                 points = np.concatenate([arm["target_pos"] for arm in chunk.values()], axis=0)
-                pixels, visible = project_world_points(points, camera["intrinsics"], camera["extrinsics"])
+                pixels, visible = project_targets(points, camera)
                 image = draw_trajectory(image, pixels, visible, scale=4)
             else:
                 image = np.repeat(np.repeat(image, 4, 0), 4, 1)

@@ -1,30 +1,40 @@
 """Rollout videos with the predicted end-effector trajectory drawn into the camera image.
 
 The predicted absolute targets (world frame) are projected with the camera's own intrinsics and
-camera-to-world extrinsics, so the overlay is also a visual check of the camera parameters.
+camera-to-world extrinsics (geotok's camera model of that camera), so the overlay is also a visual
+check of the camera parameters.
 """
 
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any, Mapping
 
 import numpy as np
+import torch
 
-__all__ = ["project_world_points", "draw_trajectory", "write_video"]
+from geotok.cameras import camera_from_parameters
+from geotok.groups import SE3
+
+__all__ = ["project_targets", "draw_trajectory", "write_video"]
 
 
-def project_world_points(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Pinhole projection of world points ``(N, 3)`` -> pixels ``(N, 2)`` and a visibility mask ``(N,)``.
+def project_targets(points: np.ndarray, camera: Mapping[str, Any]) -> tuple[np.ndarray, np.ndarray]:
+    """World points ``(N, 3)`` -> pixels ``(N, 2)`` and a visibility mask ``(N,)`` in one observed camera.
 
-    ``extrinsics`` is camera-to-world (OpenCV); pixel centres sit at integer coordinates.
+    The camera of the observation dict (``intrinsics``, camera-to-world ``extrinsics``, ``model``,
+    ``distortion`` and the size of ``rgb``) becomes a geotok camera model
+    (:func:`geotok.cameras.camera_from_parameters`), which projects the points after the
+    world-to-camera transform (float64). ``visible`` is the model's validity (in front of a
+    pinhole, within a fisheye's field of view); pixels outside the image are left to the drawing.
     """
-    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
-    rotation, origin = extrinsics[:3, :3], extrinsics[:3, 3]
-    cam = (points - origin) @ rotation  # R^T (x - t), row-vector form
-    in_front = cam[:, 2] > 1e-6
-    z = np.where(in_front, cam[:, 2], 1.0)
-    uvw = cam @ np.asarray(intrinsics, dtype=np.float64).T
-    return uvw[:, :2] / z[:, None], in_front
+    height, width = np.asarray(camera["rgb"]).shape[:2]
+    lens = camera_from_parameters(camera.get("model", "pinhole"), np.asarray(camera["intrinsics"], dtype=np.float64),
+                                  camera.get("distortion"), width=width, height=height)
+    world_to_camera = SE3.from_matrix(torch.as_tensor(np.asarray(camera["extrinsics"], dtype=np.float64))).inverse()
+    x = torch.as_tensor(np.asarray(points, dtype=np.float64).reshape(-1, 3))
+    pixels, visible = lens.project(world_to_camera.transform_points(x))
+    return pixels.numpy(), visible.numpy()
 
 
 def draw_trajectory(image: np.ndarray, pixels: np.ndarray, visible: np.ndarray, scale: int = 1) -> np.ndarray:

@@ -11,6 +11,7 @@ Conventions (see ``DESIGN.md`` and ``docs/conventions.rst``):
 - **Images**: row 0 is the top (OpenCV orientation); MuJoCo renders bottom row first, so rows are flipped here.
 
 The robomimic / MimicGen importer reuses these functions, so a re-rendered dataset and a collected one agree.
+Projection is geotok's: ``camera_from_parameters(...).project(SE3.from_matrix(extrinsics).inverse().transform_points(x))``.
 """
 
 from __future__ import annotations
@@ -27,7 +28,6 @@ __all__ = [
     "camera_parameters",
     "frame_roughness",
     "is_corrupted_frame",
-    "project_points",
     "render_rgb",
     "render_segmentation",
 ]
@@ -223,32 +223,3 @@ def render_segmentation(sim: Any, camera_name: str, height: int, width: int) -> 
 
     geom_ids = np.where(seg[..., 0] == int(mujoco.mjtObj.mjOBJ_GEOM), seg[..., 1], -1).astype(np.int32)
     return np.ascontiguousarray(geom_ids[::-1])
-
-
-def project_points(points: np.ndarray, intrinsics: np.ndarray, extrinsics: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Project world points with a pinhole camera (integer pixel centres).
-
-    Args:
-        points: (..., 3) world points.
-        intrinsics: (3, 3) ``K``.
-        extrinsics: (4, 4) camera-to-world, OpenCV camera frame.
-
-    Returns:
-        ``(uv, depth)``: (..., 2) pixel coordinates (u = column, v = row) and (...,) depth along the optical axis.
-    """
-    points = np.asarray(points, dtype=np.float64)
-    K = np.asarray(intrinsics, dtype=np.float64)
-    T = np.asarray(extrinsics, dtype=np.float64)
-    if points.shape[-1:] != (3,):
-        raise ValueError(f"points must have shape (..., 3), got {points.shape}")
-    if K.shape != (3, 3):
-        raise ValueError(f"intrinsics must have shape (3, 3), got {K.shape}")
-    if T.shape != (4, 4):
-        raise ValueError(f"extrinsics must have shape (4, 4), got {T.shape}")
-    R, t = T[:3, :3], T[:3, 3]
-    x_cam = (points - t) @ R  # R^T (p - t), batched
-    depth = x_cam[..., 2]
-    with np.errstate(divide="ignore", invalid="ignore"):
-        uvw = x_cam @ K.T
-        uv = uvw[..., :2] / uvw[..., 2:3]
-    return uv, depth

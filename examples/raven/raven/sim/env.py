@@ -43,11 +43,12 @@ from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+import torch
 
+from geotok.groups import matrix_to_quat_wxyz, quat_wxyz_to_matrix, so3_log
 from raven.sim import cameras as _cam
 
-__all__ = ["CONTROL_MODES", "RavenSimEnv", "make", "quat_wxyz_to_matrix", "matrix_to_quat_wxyz"]
+__all__ = ["CONTROL_MODES", "RavenSimEnv", "make"]
 
 #: Ways of turning absolute end-effector targets into OSC commands.
 CONTROL_MODES = ("delta", "absolute")
@@ -57,17 +58,9 @@ _DEFAULT_POS_LIMIT = 0.05
 _DEFAULT_ROT_LIMIT = 0.5
 
 
-def quat_wxyz_to_matrix(q: np.ndarray) -> np.ndarray:
-    """Rotation matrix (3, 3) of a unit quaternion in (w, x, y, z) order."""
-    q = np.asarray(q, dtype=np.float64)
-    return Rotation.from_quat(q[[1, 2, 3, 0]]).as_matrix()
-
-
-def matrix_to_quat_wxyz(R: np.ndarray) -> np.ndarray:
-    """Unit quaternion (w, x, y, z) of a rotation matrix, the representative with ``w >= 0``."""
-    xyzw = Rotation.from_matrix(np.asarray(R, dtype=np.float64)).as_quat()
-    q = xyzw[[3, 0, 1, 2]]
-    return -q if q[0] < 0 else q
+def _f64(x: Any) -> torch.Tensor:
+    """A numpy value as a float64 tensor: the simulator speaks numpy, geotok's rotation conversions run on tensors."""
+    return torch.as_tensor(np.asarray(x, dtype=np.float64))
 
 
 def _as_vector(value: Any, size: int, name: str) -> np.ndarray:
@@ -347,7 +340,7 @@ class RavenSimEnv:
             pos, rot = arm.eef_pose(sim)
             robots[arm.name] = {
                 "eef_pos": pos,
-                "eef_quat_wxyz": matrix_to_quat_wxyz(rot),
+                "eef_quat_wxyz": matrix_to_quat_wxyz(_f64(rot)).numpy(),
                 "gripper": arm.gripper_qpos(sim),
             }
         return {"cameras": cams, "robots": robots}
@@ -439,7 +432,7 @@ class RavenSimEnv:
             norm = float(np.linalg.norm(quat))
             if abs(norm - 1.0) > 1e-3:
                 raise ValueError(f"action[{arm.name!r}]['target_quat_wxyz'] must be a unit quaternion, norm {norm:.4f}")
-            target_rot = quat_wxyz_to_matrix(quat / norm)
+            target_rot = quat_wxyz_to_matrix(_f64(quat / norm)).numpy()
             grip = _as_vector(a.get("gripper"), 1, f"action[{arm.name!r}]['gripper']")
             arm_cmd = self._arm_command(arm, target_pos, target_rot)
             part = {arm.arm: arm_cmd}
@@ -459,11 +452,11 @@ class RavenSimEnv:
         if self.control_mode == "absolute":
             pos_b = base_rot.T @ (target_pos - base_pos)
             rot_b = base_rot.T @ target_rot
-            return np.concatenate([pos_b, Rotation.from_matrix(rot_b).as_rotvec()])
+            return np.concatenate([pos_b, so3_log(_f64(rot_b)).numpy()])
         cur_pos, cur_rot = arm.eef_pose(sim)
         dpos = base_rot.T @ (target_pos - cur_pos) / arm.pos_limit
         r_err = base_rot.T @ target_rot @ cur_rot.T @ base_rot
-        drot = Rotation.from_matrix(r_err).as_rotvec() / arm.rot_limit
+        drot = so3_log(_f64(r_err)).numpy() / arm.rot_limit
         for vec in (dpos, drot):
             peak = float(np.max(np.abs(vec)))
             if peak > 1.0:
@@ -503,7 +496,7 @@ class RavenSimEnv:
             g = gripper[arm.name] if isinstance(gripper, dict) else gripper
             out[arm.name] = {
                 "target_pos": pos,
-                "target_quat_wxyz": matrix_to_quat_wxyz(rot),
+                "target_quat_wxyz": matrix_to_quat_wxyz(_f64(rot)).numpy(),
                 "gripper": np.array([float(g)]),
             }
         return out

@@ -23,9 +23,11 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+import torch
 from scipy.spatial.transform import Rotation, Slerp
 
-from raven.sim.env import RavenSimEnv, matrix_to_quat_wxyz
+from geotok.groups import matrix_to_quat_wxyz
+from raven.sim.env import RavenSimEnv
 
 __all__ = [
     "EXPERTS",
@@ -302,7 +304,7 @@ class Expert:
             g = self._gripper_value(phase, arm)
             action[arm] = {
                 "target_pos": pos.copy(),
-                "target_quat_wxyz": matrix_to_quat_wxyz(rot),
+                "target_quat_wxyz": matrix_to_quat_wxyz(torch.as_tensor(rot, dtype=torch.float64)).numpy(),
                 "gripper": np.array([g]),
             }
         self._last_gripper = {arm: float(action[arm]["gripper"][0]) for arm in action}
