@@ -370,3 +370,4 @@ def replay_demo(
             for n in tgt_p
         },
     )
+    return episode, report
