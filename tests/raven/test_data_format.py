@@ -19,7 +19,6 @@ from hypothesis import strategies as st
 from scipy.spatial.transform import Rotation
 
 from raven.data import (
-    CAMERA_MODELS,
     ActionStream,
     CameraStream,
     DatasetFormatError,
@@ -121,11 +120,14 @@ def test_camera_stream_rejects_bad_input(change, match):
         CameraStream(**kw)
 
 
-@pytest.mark.parametrize("model", CAMERA_MODELS)
-def test_camera_models_accepted(model):
-    kw = _cam_kwargs()
-    cam = CameraStream(**kw, model=model, distortion=np.array([0.1, 0.0, 0.0, 0.0]) if model == "fisheye" else None)
-    assert cam.model == model
+def test_camera_models_accepted():
+    """Every model of geotok's registry is a valid dataset camera model (one registry for both)."""
+    from geotok.cameras import CAMERA_MODELS  # not at import: the writer subprocess below imports this module
+
+    for model in sorted(CAMERA_MODELS):
+        kw = _cam_kwargs()
+        cam = CameraStream(**kw, model=model, distortion=np.array([0.1, 0.0, 0.0, 0.0]) if model == "fisheye" else None)
+        assert cam.model == model
 
 
 def test_robot_and_action_validation():

@@ -8,14 +8,14 @@
 - :mod:`raven.data.transforms` crops and resizes of an observation step (geotok's image operations)
 - :mod:`raven.data.robomimic_import` robomimic / MimicGen HDF5 -> this format (needs robosuite)
 
-The sampler (and with it torch) is imported on first use of :class:`SequenceDataset` or
-:func:`split_episodes`, so writers (collection, recording) start quickly.
+The sampler and the transforms (and with them torch and geotok) are imported on first use of
+:class:`SequenceDataset`, :func:`split_episodes`, :func:`center_crop_observation` or
+:func:`resize_observation`, so writers (collection, recording) start quickly.
 """
 
 from typing import Any
 
 from .format import (
-    CAMERA_MODELS,
     FORMAT_NAME,
     FORMAT_VERSION,
     IMAGE_CONVENTION,
@@ -29,10 +29,8 @@ from .format import (
 from .layout import DatasetFormatError, MissingCameraParametersError
 from .reader import EpisodeDataset, read_episode
 from .writer import DatasetMeta, DatasetWriter, EpisodeRecorder, write_episode
-from .transforms import center_crop_observation, resize_observation
 
 __all__ = [
-    "CAMERA_MODELS",
     "FORMAT_NAME",
     "FORMAT_VERSION",
     "IMAGE_CONVENTION",
@@ -62,5 +60,11 @@ def __getattr__(name: str) -> Any:
         from . import sampler
 
         globals().update(SequenceDataset=sampler.SequenceDataset, split_episodes=sampler.split_episodes)
+        return globals()[name]
+    if name in ("center_crop_observation", "resize_observation"):
+        from . import transforms
+
+        globals().update(center_crop_observation=transforms.center_crop_observation,
+                         resize_observation=transforms.resize_observation)
         return globals()[name]
     raise AttributeError(f"module 'raven.data' has no attribute {name!r}")

@@ -29,7 +29,6 @@ import numpy as np
 __all__ = [
     "FORMAT_NAME",
     "FORMAT_VERSION",
-    "CAMERA_MODELS",
     "IMAGE_CONVENTION",
     "PIXEL_CENTER",
     "QUAT_NORM_TOL",
@@ -40,6 +39,7 @@ __all__ = [
     "Episode",
     "EpisodeBuilder",
     "check_step",
+    "known_camera_models",
     "stack_steps",
     "validate_metadata",
 ]
@@ -48,8 +48,6 @@ __all__ = [
 FORMAT_NAME = "raven-episodes"
 #: bumped on incompatible layout changes; readers refuse newer versions
 FORMAT_VERSION = 1
-#: camera models the RAVEN encoder understands (``geotok.cameras``)
-CAMERA_MODELS = ("pinhole", "fisheye", "equidistant")
 #: image orientation: row 0 is the top of the image
 IMAGE_CONVENTION = "opencv"
 #: pixel (row i, column j) is the point (u, v) = (j, i)
@@ -159,6 +157,17 @@ def _json_default(obj: Any) -> Any:
 # --------------------------------------------------------------------------------------
 
 
+def known_camera_models() -> Mapping[str, type]:
+    """geotok's camera-model registry, :data:`geotok.cameras.CAMERA_MODELS` (name -> camera class): the camera
+    models a dataset may name, the ones the RAVEN encoder builds.
+
+    Imported on first use, so that writing datasets does not import torch before it is needed.
+    """
+    from geotok.cameras import CAMERA_MODELS
+
+    return CAMERA_MODELS
+
+
 @dataclass
 class CameraStream:
     """One camera over an episode.
@@ -167,7 +176,7 @@ class CameraStream:
         rgb: ``uint8[T, H, W, 3]`` frames, row 0 at the top (OpenCV orientation).
         intrinsics: ``float64[T, 3, 3]`` per-step ``K`` (integer pixel centres).
         extrinsics: ``float64[T, 4, 4]`` per-step camera-to-world transform, OpenCV camera frame.
-        model: one of :data:`CAMERA_MODELS`.
+        model: a name in geotok's camera-model registry, :data:`geotok.cameras.CAMERA_MODELS`.
         distortion: ``float64[T, 4]`` Kannala-Brandt ``k1..k4`` for ``"fisheye"``; zeros for
             ``"pinhole"`` and ``"equidistant"`` (``None`` means zeros).
 
@@ -194,8 +203,9 @@ class CameraStream:
 
     def validate(self, name: str = "camera") -> None:
         """Check and normalise every field in place; raises ``ValueError`` naming the field."""
-        if not isinstance(self.model, str) or self.model not in CAMERA_MODELS:
-            raise ValueError(f"{name}.model: expected one of {CAMERA_MODELS}, got {self.model!r}")
+        models = known_camera_models()
+        if not isinstance(self.model, str) or self.model not in models:
+            raise ValueError(f"{name}.model: expected one of {sorted(models)}, got {self.model!r}")
         rgb = np.asarray(self.rgb)
         if rgb.dtype != np.uint8:
             raise TypeError(f"{name}.rgb: expected dtype uint8 (RGB 0..255), got {rgb.dtype}")

@@ -19,7 +19,6 @@ import numpy as np
 
 from ..errors import DatasetError
 from .format import (
-    CAMERA_MODELS,
     FORMAT_NAME,
     FORMAT_VERSION,
     IMAGE_CONVENTION,
@@ -28,6 +27,7 @@ from .format import (
     CameraStream,
     Episode,
     RobotStream,
+    known_camera_models,
 )
 from .layout import (
     ACTION_FIELDS,
@@ -81,8 +81,9 @@ def check_episode_structure(f: Any, where: str) -> None:
                 "(intrinsics [T, 3, 3] and camera-to-world extrinsics [T, 4, 4]); for robomimic/MimicGen files "
                 "re-render them with examples/raven/import_robomimic.py"
             )
-        if grp.attrs["model"] not in CAMERA_MODELS:
-            raise DatasetFormatError(f"{where}: camera {name!r} has model {grp.attrs['model']!r}, expected one of {CAMERA_MODELS}")
+        if grp.attrs["model"] not in known_camera_models():
+            raise DatasetFormatError(f"{where}: camera {name!r} has model {grp.attrs['model']!r}, "
+                                     f"expected one of {sorted(known_camera_models())}")
         conv = grp.attrs.get("image_convention", IMAGE_CONVENTION)
         if conv != IMAGE_CONVENTION:
             raise DatasetFormatError(f"{where}: camera {name!r} has image_convention {conv!r}, expected {IMAGE_CONVENTION!r}")

@@ -28,7 +28,6 @@ import numpy as np
 from ..atomic import atomic_write_text, commit_temp_file
 from ..errors import DatasetError
 from .format import (
-    CAMERA_MODELS,
     FORMAT_NAME,
     FORMAT_VERSION,
     IMAGE_CONVENTION,
@@ -38,6 +37,7 @@ from .format import (
     Episode,
     RobotStream,
     check_step,
+    known_camera_models,
     validate_metadata,
 )
 from .layout import (
@@ -287,8 +287,9 @@ class DatasetMeta:
             if not isinstance(self.camera_models, Mapping):
                 raise TypeError("meta.camera_models: expected a dict camera name -> model")
             for name, model in self.camera_models.items():
-                if model not in CAMERA_MODELS:
-                    raise ValueError(f"meta.camera_models[{name!r}]: expected one of {CAMERA_MODELS}, got {model!r}")
+                if model not in known_camera_models():
+                    raise ValueError(f"meta.camera_models[{name!r}]: expected one of {sorted(known_camera_models())}, "
+                                     f"got {model!r}")
             self.camera_models = dict(self.camera_models)
         if self.robot_names is not None:
             self.robot_names = [str(r) for r in self.robot_names]
