@@ -24,7 +24,7 @@ import torch
 
 from geotok.features import FeatureType
 from geotok.groups import SE3
-from geotok.nn import GeometricTransformerEncoder, GTAttention
+from geotok.nn import AttentionConfig, BlockConfig, GeometricTransformerEncoder, GTAttention
 from geotok.tokens import GeometricTokens
 
 
@@ -106,7 +106,7 @@ def main() -> None:
                 module = GTAttention(ft, num_heads=args.heads).to(dev).eval()
                 call = lambda m, x: m(x).features  # noqa: E731
             else:
-                module = GeometricTransformerEncoder(ft, 2, num_heads=args.heads).to(dev).eval()
+                module = GeometricTransformerEncoder(ft, 2, BlockConfig(AttentionConfig(args.heads))).to(dev).eval()
                 call = lambda m, x: m(x).features  # noqa: E731
             compiled_fn = torch.compile(lambda x: call(module, x), fullgraph=True)
             for n in args.tokens:

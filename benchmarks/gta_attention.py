@@ -31,7 +31,7 @@ from torch import nn
 
 from geotok.features import FeatureType
 from geotok.groups import SE3
-from geotok.nn import GeometricTransformerDecoder, GTAttention
+from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig, GeometricTransformerDecoder, GTAttention
 from geotok.tokens import GeometricTokens
 
 
@@ -144,7 +144,8 @@ def main() -> None:
 
 def decoder_cache(args: argparse.Namespace, ft: FeatureType, dtype: torch.dtype) -> None:
     """``decoder-steps`` no-grad decoder passes: raw memory every pass vs ``prepare_memory`` once."""
-    dec = GeometricTransformerDecoder(ft, args.decoder_layers, num_heads=args.heads, hidden_dim=2 * ft.dim)
+    block = BlockConfig(AttentionConfig(args.heads), FeedForwardConfig(2 * ft.dim))
+    dec = GeometricTransformerDecoder(ft, args.decoder_layers, config=block)
     dec = dec.to(dtype).eval()
     b, n, steps = args.batch, args.decoder_tokens, args.decoder_steps
     print(

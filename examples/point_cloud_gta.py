@@ -31,7 +31,7 @@ from torch import Tensor, nn
 
 from geotok.features import FeatureType
 from geotok.groups import SE3
-from geotok.nn import GeometricTransformerEncoder, GlobalPool
+from geotok.nn import AttentionConfig, BlockConfig, GeometricTransformerEncoder, GlobalPool
 from geotok.testing import check_equivariance, rotate_vectors, transform_points
 from geotok.tokens import GeometricTokens
 
@@ -152,7 +152,7 @@ class PointCloudGTA(nn.Module):
         if head not in ("pool", "e3nn"):
             raise ValueError(f"head: expected 'pool' or 'e3nn', got {head!r}")
         self.tokenizer = PatchTokenizer(feature_type)
-        self.encoder = GeometricTransformerEncoder(feature_type, num_layers, num_heads)
+        self.encoder = GeometricTransformerEncoder(feature_type, num_layers, BlockConfig(AttentionConfig(num_heads)))
         out_type = FeatureType(vectors=1, points=1) if head == "e3nn" else feature_type
         self.head = e3nn_head(feature_type, out_type) if head == "e3nn" else nn.Identity()
         self.pool = GlobalPool(out_type, return_parts=True)

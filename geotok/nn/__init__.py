@@ -4,7 +4,8 @@
   :class:`GTAKeyCache` / :class:`DecoderMemoryCache`: keys/values of memory tokens prepared once.
 * :class:`GeometricFeedForward`, :class:`GeometricLayerNorm`: token-wise layers on canonical features.
 * :class:`GeometricTransformerEncoderLayer`, :class:`GeometricTransformerEncoder`,
-  :class:`GeometricTransformerDecoderLayer`, :class:`GeometricTransformerDecoder`: pre-norm blocks and stacks.
+  :class:`GeometricTransformerDecoderLayer`, :class:`GeometricTransformerDecoder`: pre-norm blocks and stacks,
+  configured by one :class:`BlockConfig` (:class:`AttentionConfig`, :class:`FeedForwardConfig`).
 * :class:`GlobalPool`: world-frame summary of a token set.
 * :class:`SinusoidalTimeEmbedding`: the flow-matching time embedding.
 * :mod:`geotok.nn.functional`: the primitives on raw tensors.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 from geotok.nn import functional
 from geotok.nn.attention import GTAKeyCache, GTAttention
+from geotok.nn.config import AttentionConfig, BlockConfig, FeedForwardConfig
 from geotok.nn.embedding import SinusoidalTimeEmbedding
 from geotok.nn.feedforward import GeometricFeedForward
 from geotok.nn.norm import GeometricLayerNorm
@@ -33,6 +35,9 @@ __all__ = [
     "GTAKeyCache",
     "GeometricFeedForward",
     "GeometricLayerNorm",
+    "AttentionConfig",
+    "FeedForwardConfig",
+    "BlockConfig",
     "GeometricTransformerEncoderLayer",
     "GeometricTransformerEncoder",
     "GeometricTransformerDecoderLayer",

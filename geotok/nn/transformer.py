@@ -5,6 +5,10 @@ tokens' poses or masks. The attention is :class:`~geotok.nn.GTAttention`, the fe
 :class:`~geotok.nn.GeometricFeedForward` and the normalization a
 :class:`~geotok.nn.GeometricLayerNorm`, so whole stacks are SE(3)-equivariant: moving every pose
 by one ``g`` leaves every output feature unchanged.
+
+What a block is made of (heads, feed-forward width, dropout, ...) is one
+:class:`~geotok.nn.BlockConfig`, given to a layer or a stack once; a stack builds every block
+from the same value.
 """
 
 from __future__ import annotations
@@ -14,6 +18,7 @@ from torch import nn
 
 from geotok.features import FeatureType
 from geotok.nn.attention import GTAKeyCache, GTAttention, as_feature_type, check_tokens
+from geotok.nn.config import BlockConfig, as_block_config
 from geotok.nn.feedforward import GeometricFeedForward
 from geotok.nn.norm import GeometricLayerNorm
 from geotok.tokens import GeometricTokens
@@ -69,10 +74,25 @@ def _check_layers(num_layers: int) -> int:
     return num_layers
 
 
-def _check_dropout(p: float, name: str) -> float:
-    if not 0.0 <= float(p) < 1.0:
-        raise ValueError(f"{name}: expected a probability in [0, 1), got {p}")
-    return float(p)
+def _attention(query_type: FeatureType, key_type: FeatureType, config: BlockConfig) -> GTAttention:
+    """The block's GTA attention of ``query_type`` tokens to ``key_type`` tokens, from ``config.attention``."""
+    a = config.attention
+    return GTAttention(
+        query_type,
+        key_type,
+        a.num_heads,
+        head_type=a.head_type,
+        point_similarity=a.point_similarity,
+        distance_scale=a.distance_scale,
+        learn_distance_scale=a.learn_distance_scale,
+        dropout=a.dropout,
+    )
+
+
+def _feedforward(feature_type: FeatureType, config: BlockConfig) -> GeometricFeedForward:
+    """The block's feed-forward network, from ``config.feedforward`` and ``config.dropout``."""
+    f = config.feedforward
+    return GeometricFeedForward(feature_type, f.hidden_dim, activation=f.activation, dropout=config.dropout)
 
 
 class GeometricTransformerEncoderLayer(nn.Module):
@@ -82,50 +102,22 @@ class GeometricTransformerEncoderLayer(nn.Module):
 
     Args:
         feature_type: type of the token features (input and output).
-        num_heads: attention heads.
-        head_type: per-head type (default ``feature_type.per_head(num_heads)``).
-        hidden_dim: feed-forward hidden width (default ``4 * feature_type.dim``).
-        activation: feed-forward activation (``"gelu"``, ``"relu"``, ``"silu"``, ``"mish"``).
-        point_similarity: ``"distance"`` (exact SE(3) equivariance) or ``"dot"``; see
-            :class:`~geotok.nn.GTAttention`.
-        distance_scale: initial ``gamma`` of the distance term.
-        learn_distance_scale: learn ``gamma``.
-        dropout: dropout on both residual branches (training only).
-        attention_dropout: dropout on the attention weights (training only).
-        norm_eps: epsilon of the layer norms.
+        config: the block's :class:`~geotok.nn.BlockConfig` (default ``BlockConfig()``: 8 heads,
+            distance similarity, hidden width ``4 * feature_type.dim``, no dropout).
+
+    Attributes:
+        config: the :class:`~geotok.nn.BlockConfig` it was built from.
     """
 
-    def __init__(
-        self,
-        feature_type: FeatureType | str,
-        num_heads: int = 8,
-        *,
-        head_type: FeatureType | str | None = None,
-        hidden_dim: int | None = None,
-        activation: str = "gelu",
-        point_similarity: str = "distance",
-        distance_scale: float = 1.0,
-        learn_distance_scale: bool = True,
-        dropout: float = 0.0,
-        attention_dropout: float = 0.0,
-        norm_eps: float = 1e-5,
-    ) -> None:
+    def __init__(self, feature_type: FeatureType | str, config: BlockConfig | None = None) -> None:
         super().__init__()
         self.feature_type = ft = as_feature_type(feature_type, "feature_type")
-        self.norm1 = GeometricLayerNorm(ft, eps=norm_eps)
-        self.self_attn = GTAttention(
-            ft,
-            ft,
-            num_heads,
-            head_type=head_type,
-            point_similarity=point_similarity,
-            distance_scale=distance_scale,
-            learn_distance_scale=learn_distance_scale,
-            dropout=attention_dropout,
-        )
-        self.norm2 = GeometricLayerNorm(ft, eps=norm_eps)
-        self.ffn = GeometricFeedForward(ft, hidden_dim, activation=activation, dropout=dropout)
-        self.dropout = nn.Dropout(_check_dropout(dropout, "dropout"))
+        self.config = config = as_block_config(config)
+        self.norm1 = GeometricLayerNorm(ft, eps=config.norm_eps)
+        self.self_attn = _attention(ft, ft, config)
+        self.norm2 = GeometricLayerNorm(ft, eps=config.norm_eps)
+        self.ffn = _feedforward(ft, config)
+        self.dropout = nn.Dropout(config.dropout)
 
     @property
     def input_types(self) -> tuple[FeatureType, ...]:
@@ -156,12 +148,11 @@ class GeometricTransformerEncoder(nn.Module):
     Args:
         feature_type: type of the token features.
         num_layers: number of blocks.
-        num_heads: attention heads per block.
-        final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` after the last block.
+        config: the :class:`~geotok.nn.BlockConfig` of every block (default ``BlockConfig()``).
+        final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` (``config.norm_eps``) after the last block.
 
-    The other arguments (``head_type``, ``hidden_dim``, ``activation``, ``point_similarity``,
-    ``distance_scale``, ``learn_distance_scale``, ``dropout``, ``attention_dropout``, ``norm_eps``)
-    are passed to every block, see :class:`GeometricTransformerEncoderLayer`.
+    Attributes:
+        config: the :class:`~geotok.nn.BlockConfig` of the blocks.
 
     Shapes:
         tokens ``(..., N)`` -> tokens ``(..., N)`` (same poses and mask).
@@ -171,38 +162,17 @@ class GeometricTransformerEncoder(nn.Module):
         self,
         feature_type: FeatureType | str,
         num_layers: int,
-        num_heads: int = 8,
+        config: BlockConfig | None = None,
         *,
-        head_type: FeatureType | str | None = None,
-        hidden_dim: int | None = None,
-        activation: str = "gelu",
-        point_similarity: str = "distance",
-        distance_scale: float = 1.0,
-        learn_distance_scale: bool = True,
-        dropout: float = 0.0,
-        attention_dropout: float = 0.0,
-        norm_eps: float = 1e-5,
         final_norm: bool = True,
     ) -> None:
         super().__init__()
         self.feature_type = ft = as_feature_type(feature_type, "feature_type")
+        self.config = config = as_block_config(config)
         self.layers = nn.ModuleList(
-            GeometricTransformerEncoderLayer(
-                ft,
-                num_heads,
-                head_type=head_type,
-                hidden_dim=hidden_dim,
-                activation=activation,
-                point_similarity=point_similarity,
-                distance_scale=distance_scale,
-                learn_distance_scale=learn_distance_scale,
-                dropout=dropout,
-                attention_dropout=attention_dropout,
-                norm_eps=norm_eps,
-            )
-            for _ in range(_check_layers(num_layers))
+            GeometricTransformerEncoderLayer(ft, config) for _ in range(_check_layers(num_layers))
         )
-        self.norm = GeometricLayerNorm(ft, eps=norm_eps) if final_norm else nn.Identity()
+        self.norm = GeometricLayerNorm(ft, eps=config.norm_eps) if final_norm else nn.Identity()
 
     @property
     def input_types(self) -> tuple[FeatureType, ...]:
@@ -231,50 +201,34 @@ class GeometricTransformerDecoderLayer(nn.Module):
     Args:
         feature_type: type of the decoded tokens (input and output).
         memory_type: type of the memory tokens (default ``feature_type``).
-        num_heads: attention heads (self- and cross-attention).
-        head_type: per-head type of both attentions (default ``feature_type.per_head(num_heads)``).
+        config: the block's :class:`~geotok.nn.BlockConfig` (default ``BlockConfig()``); its
+            ``attention`` configures both the self- and the cross-attention.
         causal: default for :meth:`forward`: token ``t`` attends to tokens ``<= t`` in self-attention.
 
-    The other arguments (``hidden_dim``, ``activation``, ``point_similarity``, ``distance_scale``,
-    ``learn_distance_scale``, ``dropout``, ``attention_dropout``, ``norm_eps``) are as in
-    :class:`GeometricTransformerEncoderLayer`.
+    Attributes:
+        config: the :class:`~geotok.nn.BlockConfig` it was built from.
     """
 
     def __init__(
         self,
         feature_type: FeatureType | str,
         memory_type: FeatureType | str | None = None,
-        num_heads: int = 8,
+        config: BlockConfig | None = None,
         *,
-        head_type: FeatureType | str | None = None,
         causal: bool = True,
-        hidden_dim: int | None = None,
-        activation: str = "gelu",
-        point_similarity: str = "distance",
-        distance_scale: float = 1.0,
-        learn_distance_scale: bool = True,
-        dropout: float = 0.0,
-        attention_dropout: float = 0.0,
-        norm_eps: float = 1e-5,
     ) -> None:
         super().__init__()
         self.feature_type = ft = as_feature_type(feature_type, "feature_type")
         self.memory_type = ft if memory_type is None else as_feature_type(memory_type, "memory_type")
+        self.config = config = as_block_config(config)
         self.causal = bool(causal)
-        attn_kw = dict(
-            head_type=head_type,
-            point_similarity=point_similarity,
-            distance_scale=distance_scale,
-            learn_distance_scale=learn_distance_scale,
-            dropout=attention_dropout,
-        )
-        self.norm1 = GeometricLayerNorm(ft, eps=norm_eps)
-        self.self_attn = GTAttention(ft, ft, num_heads, **attn_kw)
-        self.norm2 = GeometricLayerNorm(ft, eps=norm_eps)
-        self.cross_attn = GTAttention(ft, self.memory_type, num_heads, **attn_kw)
-        self.norm3 = GeometricLayerNorm(ft, eps=norm_eps)
-        self.ffn = GeometricFeedForward(ft, hidden_dim, activation=activation, dropout=dropout)
-        self.dropout = nn.Dropout(_check_dropout(dropout, "dropout"))
+        self.norm1 = GeometricLayerNorm(ft, eps=config.norm_eps)
+        self.self_attn = _attention(ft, ft, config)
+        self.norm2 = GeometricLayerNorm(ft, eps=config.norm_eps)
+        self.cross_attn = _attention(ft, self.memory_type, config)
+        self.norm3 = GeometricLayerNorm(ft, eps=config.norm_eps)
+        self.ffn = _feedforward(ft, config)
+        self.dropout = nn.Dropout(config.dropout)
 
     def prepare_memory(self, memory: GeometricTokens) -> GTAKeyCache:
         """The cross-attention keys/values of ``memory``, to pass as ``memory`` to :meth:`forward` repeatedly."""
@@ -329,13 +283,12 @@ class GeometricTransformerDecoder(nn.Module):
         feature_type: type of the decoded tokens.
         num_layers: number of blocks.
         memory_type: type of the memory tokens (default ``feature_type``).
-        num_heads: attention heads per block.
+        config: the :class:`~geotok.nn.BlockConfig` of every block (default ``BlockConfig()``).
         causal: default causal self-attention.
-        final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` after the last block.
+        final_norm: apply a :class:`~geotok.nn.GeometricLayerNorm` (``config.norm_eps``) after the last block.
 
-    The other arguments (``head_type``, ``hidden_dim``, ``activation``, ``point_similarity``,
-    ``distance_scale``, ``learn_distance_scale``, ``dropout``, ``attention_dropout``, ``norm_eps``)
-    are passed to every block, see :class:`GeometricTransformerDecoderLayer`.
+    Attributes:
+        config: the :class:`~geotok.nn.BlockConfig` of the blocks.
 
     Shapes:
         tokens ``(..., N)``, memory ``(..., M)`` -> tokens ``(..., N)`` (same poses and mask).
@@ -346,43 +299,21 @@ class GeometricTransformerDecoder(nn.Module):
         feature_type: FeatureType | str,
         num_layers: int,
         memory_type: FeatureType | str | None = None,
-        num_heads: int = 8,
+        config: BlockConfig | None = None,
         *,
-        head_type: FeatureType | str | None = None,
         causal: bool = True,
-        hidden_dim: int | None = None,
-        activation: str = "gelu",
-        point_similarity: str = "distance",
-        distance_scale: float = 1.0,
-        learn_distance_scale: bool = True,
-        dropout: float = 0.0,
-        attention_dropout: float = 0.0,
-        norm_eps: float = 1e-5,
         final_norm: bool = True,
     ) -> None:
         super().__init__()
         self.feature_type = ft = as_feature_type(feature_type, "feature_type")
         self.memory_type = ft if memory_type is None else as_feature_type(memory_type, "memory_type")
+        self.config = config = as_block_config(config)
         self.causal = bool(causal)
         self.layers = nn.ModuleList(
-            GeometricTransformerDecoderLayer(
-                ft,
-                self.memory_type,
-                num_heads,
-                head_type=head_type,
-                causal=causal,
-                hidden_dim=hidden_dim,
-                activation=activation,
-                point_similarity=point_similarity,
-                distance_scale=distance_scale,
-                learn_distance_scale=learn_distance_scale,
-                dropout=dropout,
-                attention_dropout=attention_dropout,
-                norm_eps=norm_eps,
-            )
+            GeometricTransformerDecoderLayer(ft, self.memory_type, config, causal=causal)
             for _ in range(_check_layers(num_layers))
         )
-        self.norm = GeometricLayerNorm(ft, eps=norm_eps) if final_norm else nn.Identity()
+        self.norm = GeometricLayerNorm(ft, eps=config.norm_eps) if final_norm else nn.Identity()
 
     def prepare_memory(self, memory: GeometricTokens) -> DecoderMemoryCache:
         """Project and fold the memory's cross-attention keys/values of every block once.

@@ -18,9 +18,11 @@ from torch._dynamo.utils import counters
 
 from geotok import FeatureType, GeometricTokens
 from geotok.groups import SE3
+from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig
 from geotok.nn import GeometricTransformerDecoder, GeometricTransformerEncoder, GlobalPool, GTAttention
 
 FT = FeatureType.parse("4s+2v+2p+2x2e")
+BLOCK = BlockConfig(AttentionConfig(2), FeedForwardConfig(8))
 
 
 def tokens(n: int, seed: int, *, mask: bool = True, dynamic: bool = False) -> GeometricTokens:
@@ -36,8 +38,8 @@ def _modules():
         "self-attention": (GTAttention(FT, num_heads=2), lambda m, q, k: m(q).features),
         "causal": (GTAttention(FT, num_heads=2), lambda m, q, k: m(q, causal=True).features),
         "cross-attention": (GTAttention(FT, num_heads=2, point_similarity="dot"), lambda m, q, k: m(q, k).features),
-        "encoder": (GeometricTransformerEncoder(FT, 2, num_heads=2, hidden_dim=8), lambda m, q, k: m(q).features),
-        "decoder": (GeometricTransformerDecoder(FT, 2, num_heads=2, hidden_dim=8), lambda m, q, k: m(q, k).features),
+        "encoder": (GeometricTransformerEncoder(FT, 2, BLOCK), lambda m, q, k: m(q).features),
+        "decoder": (GeometricTransformerDecoder(FT, 2, config=BLOCK), lambda m, q, k: m(q, k).features),
         "pool": (GlobalPool(FT), lambda m, q, k: m(q)),
     }
 
@@ -88,7 +90,7 @@ def test_validation_still_runs_eagerly():
 
 def test_inductor_matches_eager():
     """The one real code-generating compile of the suite (tiny shapes)."""
-    module = GeometricTransformerEncoder(FeatureType.parse("4s+2v+2p"), 1, num_heads=2, hidden_dim=8).eval()
+    module = GeometricTransformerEncoder(FeatureType.parse("4s+2v+2p"), 1, BLOCK).eval()
     ft = module.feature_type
     gen = torch.Generator().manual_seed(0)
     t = GeometricTokens(torch.randn(1, 4, ft.dim, generator=gen), SE3.random((1, 4), generator=gen), ft)

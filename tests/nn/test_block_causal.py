@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from geotok import GeometricTokens
 from geotok.groups import SE3
-from geotok.nn import GeometricTransformerDecoder, GTAttention
+from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig, GeometricTransformerDecoder, GTAttention
 from geotok.nn import functional as GF
 from geotok.testing import assert_equivariant
 from geotok.testing import strategies as gst
@@ -67,7 +67,7 @@ def test_block_causal_attention_and_decoder_are_se3_equivariant(data, dtype, see
     g = data.draw(global_elements(dtype))
     attn = _module(GTAttention(ft, num_heads=heads), dtype, seed)
     assert_equivariant(lambda t: attn(t, causal=True, causal_block=block), (tokens,), "tokens", "tokens", g=g)
-    dec = _module(GeometricTransformerDecoder(ft, 1, num_heads=heads, hidden_dim=8), dtype, seed)
+    dec = _module(GeometricTransformerDecoder(ft, 1, config=BlockConfig(AttentionConfig(heads), FeedForwardConfig(8))), dtype, seed)
     assert_equivariant(lambda t, mem: dec(t, mem, causal_block=block), (tokens, memory), "tokens", "tokens", g=g)
 
 

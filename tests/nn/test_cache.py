@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 
 from geotok.features import FeatureType
 from geotok.groups import SE3
+from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig
 from geotok.nn import DecoderMemoryCache, GeometricTransformerDecoder, GTAKeyCache, GTAttention
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
@@ -55,7 +56,8 @@ def test_decoder_prepared_memory_equals_raw_memory(data, dtype, mode, seed):
     ft, mt = data.draw(feature_types(2)), data.draw(feature_types(2))
     tokens = data.draw(token_sets(ft, (2,), 4, dtype, mask=data.draw(st.booleans())))
     memory = data.draw(token_sets(mt, (2,), 5, dtype, mask=True))
-    dec = random_init(GeometricTransformerDecoder(ft, 2, mt, 2, hidden_dim=16, point_similarity=mode), dtype, seed)
+    block = BlockConfig(AttentionConfig(2, point_similarity=mode), FeedForwardConfig(16))
+    dec = random_init(GeometricTransformerDecoder(ft, 2, mt, block), dtype, seed)
     cache = dec.prepare_memory(memory)
     assert isinstance(cache, DecoderMemoryCache) and len(cache.layers) == 2
     want = dec(tokens, memory).features
@@ -87,7 +89,8 @@ def test_stale_or_foreign_caches_are_rejected():
     with pytest.raises(ValueError, match="stale"):
         attn(q, cache)
     attn(q, attn.precompute_keys(m))  # a fresh cache works
-    dec, dec2 = GeometricTransformerDecoder(ft, 1, mt, 2), GeometricTransformerDecoder(ft, 1, mt, 2)
+    block = BlockConfig(AttentionConfig(2))
+    dec, dec2 = GeometricTransformerDecoder(ft, 1, mt, block), GeometricTransformerDecoder(ft, 1, mt, block)
     with pytest.raises(ValueError, match="another decoder"):
         dec2(q, dec.prepare_memory(m))
     with pytest.raises(ValueError, match="memory"):

@@ -7,7 +7,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from geotok.nn import GeometricTransformerDecoder, GTAttention
+from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig, GeometricTransformerDecoder, GTAttention
 from geotok.testing import strategies as gst
 from nn_strategies import feature_types, token_sets
 
@@ -29,7 +29,7 @@ def test_indexed_cache_equals_indexed_keys(data, dtype, seed):
     want = attn(queries, keys[index]).features
     got = attn(queries, attn.precompute_keys(keys).index_batch(index)).features
     torch.testing.assert_close(got, want, atol=tol, rtol=tol)
-    dec = GeometricTransformerDecoder(qt, 2, kt, heads, hidden_dim=8).to(dtype)
+    dec = GeometricTransformerDecoder(qt, 2, kt, BlockConfig(AttentionConfig(heads), FeedForwardConfig(8))).to(dtype)
     torch.testing.assert_close(dec(queries, dec.prepare_memory(keys).index_batch(index)).features,
                                dec(queries, keys[index]).features, atol=tol, rtol=tol)
 

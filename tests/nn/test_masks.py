@@ -8,6 +8,7 @@ from hypothesis import strategies as st
 
 from geotok.features import FeatureType
 from geotok.groups import SE3
+from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig
 from geotok.nn import GeometricTransformerDecoder, GeometricTransformerEncoder, GlobalPool, GTAttention
 from geotok.nn import functional as GF
 from geotok.testing import strategies as gst
@@ -54,8 +55,9 @@ def test_masked_tokens_do_not_influence_stacks_and_pooling(data, dtype, seed):
     obs = data.draw(token_sets(ft, (2,), 5, dtype, mask=True))
     act = data.draw(token_sets(at, (2,), 3, dtype, mask=True))
     torch.manual_seed(seed)
-    enc = GeometricTransformerEncoder(ft, 2, 2, hidden_dim=16).to(dtype)
-    dec = GeometricTransformerDecoder(at, 2, ft, 2, hidden_dim=16).to(dtype)
+    block = BlockConfig(AttentionConfig(2), FeedForwardConfig(16))
+    enc = GeometricTransformerEncoder(ft, 2, block).to(dtype)
+    dec = GeometricTransformerDecoder(at, 2, ft, block).to(dtype)
     tol = 1e-11 if dtype == torch.float64 else 1e-4
     obs2, act2 = perturb_masked(obs, seed), perturb_masked(act, seed + 1)
     mem, mem2 = enc(obs), enc(obs2)
@@ -82,7 +84,9 @@ def test_causal_self_attention_ignores_later_tokens(data, dtype, mode, seed):
     torch.manual_seed(seed)
     for module in (
         GTAttention(ft, num_heads=heads, point_similarity=mode).to(dtype),
-        GeometricTransformerDecoder(ft, 1, FeatureType(2), heads, hidden_dim=8, point_similarity=mode).to(dtype),
+        GeometricTransformerDecoder(
+            ft, 1, FeatureType(2), BlockConfig(AttentionConfig(heads, point_similarity=mode), FeedForwardConfig(8))
+        ).to(dtype),
     ):
         if isinstance(module, GTAttention):
             a, b = module(tokens, causal=True), module(changed, causal=True)

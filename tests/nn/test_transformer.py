@@ -10,6 +10,9 @@ from hypothesis import strategies as st
 from geotok.features import FeatureType
 from geotok.groups import SE3
 from geotok.nn import (
+    AttentionConfig,
+    BlockConfig,
+    FeedForwardConfig,
     GeometricTransformerDecoder,
     GeometricTransformerDecoderLayer,
     GeometricTransformerEncoder,
@@ -26,6 +29,11 @@ DTYPES = st.sampled_from([torch.float64, torch.float32])
 MODES = st.sampled_from(["distance", "dot"])
 
 
+def _block(heads: int, *, point_similarity: str = "distance") -> BlockConfig:
+    """``heads`` heads, feed-forward width 16."""
+    return BlockConfig(AttentionConfig(heads, point_similarity=point_similarity), FeedForwardConfig(16))
+
+
 @settings(max_examples=20)
 @given(
     data=st.data(), dtype=DTYPES, heads=st.integers(1, 2), layers=st.integers(1, 2), n=st.integers(1, 5),
@@ -36,7 +44,7 @@ def test_encoder_stack_is_equivariant(data, dtype, heads, layers, n, masked, see
     batch = data.draw(gst.batch_shapes(min_dims=0, max_dims=2, max_side=2))
     tokens = data.draw(token_sets(ft, batch, n, dtype, mask=masked))
     g = data.draw(global_elements(dtype))
-    enc = random_init(GeometricTransformerEncoder(ft, layers, heads, hidden_dim=16), dtype, seed)
+    enc = random_init(GeometricTransformerEncoder(ft, layers, _block(heads)), dtype, seed)
     out = enc(tokens)
     assert out.poses is tokens.poses and out.mask is tokens.mask
     assert_equivariant(enc, (tokens,), "tokens", "tokens", g=g)
@@ -48,7 +56,7 @@ def test_encoder_then_global_pool_transforms_with_g(data, dtype, seed):
     ft = data.draw(feature_types(2))
     tokens = data.draw(token_sets(ft, (2,), 4, dtype))
     g = data.draw(global_elements(dtype))
-    enc = random_init(GeometricTransformerEncoder(ft, 2, 2, hidden_dim=16), dtype, seed)
+    enc = random_init(GeometricTransformerEncoder(ft, 2, _block(2)), dtype, seed)
     pool = GlobalPool(ft)
     assert_equivariant(lambda t: pool(enc(t)), (tokens,), "tokens", ft, g=g)
 
@@ -68,7 +76,7 @@ def test_decoder_stack_is_equivariant(data, dtype, heads, n, m, mode, seed):
         g = data.draw(global_elements(dtype))
     else:  # the dot similarity is only rotation-equivariant
         g = data.draw(gst.se3_elements(translation_kinds=("zero",)))
-    dec = random_init(GeometricTransformerDecoder(ft, 2, mt, heads, hidden_dim=16, point_similarity=mode), dtype, seed)
+    dec = random_init(GeometricTransformerDecoder(ft, 2, mt, _block(heads, point_similarity=mode)), dtype, seed)
     assert dec.causal
     out = dec(tokens, memory)
     assert out.features.shape == tokens.features.shape and torch.isfinite(out.features).all()
@@ -81,7 +89,8 @@ def test_dropout_in_training_keeps_equivariance_for_a_fixed_seed(data, seed):
     ft = data.draw(feature_types(2))
     tokens = data.draw(token_sets(ft, (2,), 5, torch.float64))
     g = data.draw(global_elements(torch.float64))
-    enc = GeometricTransformerEncoder(ft, 2, 2, hidden_dim=16, dropout=0.3, attention_dropout=0.3)
+    block = BlockConfig(AttentionConfig(2, dropout=0.3), FeedForwardConfig(16), dropout=0.3)
+    enc = GeometricTransformerEncoder(ft, 2, block)
     enc = random_init(enc, torch.float64, seed).train()
 
     def run(t: GeometricTokens) -> GeometricTokens:
@@ -99,8 +108,8 @@ def test_stacks_train_with_ordinary_pytorch():
     torch.manual_seed(0)
     ft = FeatureType(8, 4, 4)
     act = FeatureType(4, 2, 2)
-    enc = GeometricTransformerEncoder(ft, 2, 4)
-    dec = GeometricTransformerDecoder(act, 2, ft, 2)
+    enc = GeometricTransformerEncoder(ft, 2, BlockConfig(AttentionConfig(4)))
+    dec = GeometricTransformerDecoder(act, 2, ft, BlockConfig(AttentionConfig(2)))
     head = torch.nn.Linear(act.dim, 3)
     opt = torch.optim.AdamW([*enc.parameters(), *dec.parameters(), *head.parameters()], lr=1e-3)
     obs = GeometricTokens(torch.randn(3, 6, ft.dim), SE3.random((3, 6)), ft, torch.rand(3, 6) > 0.2)
@@ -121,16 +130,18 @@ def test_stacks_train_with_ordinary_pytorch():
 
 def test_layer_errors_name_the_argument():
     ft = FeatureType(4, 2, 2)
-    with pytest.raises(ValueError, match="num_layers"):
+    with pytest.raises(ValueError, match="num_layers: expected a positive int, got 0"):
         GeometricTransformerEncoder(ft, 0)
-    with pytest.raises(ValueError, match="dropout"):
-        GeometricTransformerEncoderLayer(ft, 2, dropout=-0.1)
-    layer = GeometricTransformerDecoderLayer(ft, FeatureType(2), 2)
+    with pytest.raises(TypeError, match="config: expected a BlockConfig or None, got int"):
+        GeometricTransformerEncoderLayer(ft, 2)  # type: ignore[arg-type]  # the old positional num_heads
+    with pytest.raises(ValueError, match="scalars = 4 is not divisible by num_heads = 8"):
+        GeometricTransformerEncoder(ft, 1)  # the default block has 8 heads: the layer checks the fit
+    layer = GeometricTransformerDecoderLayer(ft, FeatureType(2), _block(2))
     tokens = GeometricTokens(torch.randn(1, 3, ft.dim), SE3.random((1, 3)), ft)
     with pytest.raises(ValueError, match="memory"):
         layer(tokens, tokens)
     with pytest.raises(TypeError, match="tokens"):
-        GeometricTransformerEncoder(ft, 1, 2)(tokens.features)  # type: ignore[arg-type]
+        GeometricTransformerEncoder(ft, 1, _block(2))(tokens.features)  # type: ignore[arg-type]
 
 
 def _load_point_cloud_example():

@@ -17,16 +17,18 @@ from hypothesis import strategies as st
 
 from geotok import GeometricTokens
 from geotok.groups import SE3
+from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig
 from geotok.testing.strategies import seeds
 
 from raven.decoder import RelativeActionDecoder
 
 FT = "8s+4v+4p"
+BLOCK = BlockConfig(AttentionConfig(2), FeedForwardConfig(64))  # 2 heads, width 2 x 32
 
 
 def _decoder(num_arms: int, mask: str, seed: int) -> RelativeActionDecoder:
     torch.manual_seed(seed)
-    dec = RelativeActionDecoder(FT, num_arms=num_arms, horizon=4, num_blocks=2, num_heads=2,
+    dec = RelativeActionDecoder(FT, num_arms=num_arms, horizon=4, num_blocks=2, block=BLOCK,
                                 time_embedding_dim=8, self_attention=mask).double()
     with torch.no_grad():
         dec.arm_embedding.normal_(std=1.0)  # distinct arms
@@ -88,4 +90,4 @@ def test_step_k_sees_every_arm_at_step_k_but_not_later_steps():
 
 def test_unknown_mask_is_refused():
     with pytest.raises(ValueError, match="self_attention"):
-        RelativeActionDecoder(FT, num_arms=2, self_attention="diagonal")
+        RelativeActionDecoder(FT, num_arms=2, block=BLOCK, self_attention="diagonal")

@@ -27,7 +27,10 @@ import json
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any, Sequence
+from typing import TYPE_CHECKING, Any, Sequence
+
+if TYPE_CHECKING:
+    from geotok.nn import BlockConfig
 
 __all__ = [
     "ModelConfig",
@@ -68,6 +71,15 @@ class ModelConfig:
     camera_models: tuple[str, ...] = ()  # data description: camera model per camera (pinhole | fisheye)
     robots: tuple[str, ...] = ()  # data description: arm names
     gripper_dims: tuple[int, ...] = ()  # data description: gripper state size per arm
+
+    def block_config(self) -> BlockConfig:
+        """The :class:`geotok.nn.BlockConfig` of every encoder and decoder block: ``num_heads`` heads,
+        feed-forward width ``ffn_multiplier * feature dim``, ``dropout``, the library's other defaults."""
+        from geotok import FeatureType
+        from geotok.nn import AttentionConfig, BlockConfig, FeedForwardConfig
+
+        hidden = self.ffn_multiplier * FeatureType.parse(self.feature_type).dim
+        return BlockConfig(AttentionConfig(self.num_heads), FeedForwardConfig(hidden), dropout=self.dropout)
 
 
 @dataclass

@@ -34,7 +34,7 @@ from torch import Tensor, nn
 
 from geotok import FeatureType, GeometricTokens
 from geotok.groups import SE3
-from geotok.nn import DecoderMemoryCache, GeometricTransformerDecoder, SinusoidalTimeEmbedding
+from geotok.nn import BlockConfig, DecoderMemoryCache, GeometricTransformerDecoder, SinusoidalTimeEmbedding
 
 from raven.actions import ACTION_DIM
 
@@ -77,10 +77,10 @@ class RelativeActionDecoder(nn.Module):
         num_arms: ``A``.
         horizon: ``Ta`` (16).
         num_blocks: decoder blocks (4 in the paper).
-        num_heads: attention heads.
+        block: the :class:`geotok.nn.BlockConfig` of every block (RAVEN's:
+            :meth:`raven.config.ModelConfig.block_config`).
         time_embedding_dim: width of the sinusoidal embedding.
         time_embedding_scale: ``t`` is multiplied by this before the embedding (20).
-        ffn_multiplier, dropout: of the transformer.
         self_attention: ``"block-causal"`` (default), ``"causal"`` or ``"full"``, see the module notes.
     """
 
@@ -91,11 +91,9 @@ class RelativeActionDecoder(nn.Module):
         num_arms: int,
         horizon: int = 16,
         num_blocks: int = 4,
-        num_heads: int = 8,
+        block: BlockConfig,
         time_embedding_dim: int = 64,
         time_embedding_scale: float = 20.0,
-        ffn_multiplier: int = 2,
-        dropout: float = 0.0,
         self_attention: str = "block-causal",
     ) -> None:
         super().__init__()
@@ -114,14 +112,7 @@ class RelativeActionDecoder(nn.Module):
         self.input_mlp = nn.Sequential(nn.GELU(), nn.Linear(hidden, dim))
         self.step_embedding = nn.Parameter(0.02 * torch.randn(self.horizon, scalars))
         self.arm_embedding = nn.Parameter(0.02 * torch.randn(self.num_arms, scalars))
-        self.transformer = GeometricTransformerDecoder(
-            self.feature_type,
-            num_layers=num_blocks,
-            num_heads=num_heads,
-            hidden_dim=ffn_multiplier * self.feature_type.dim,
-            dropout=dropout,
-            causal=True,
-        )
+        self.transformer = GeometricTransformerDecoder(self.feature_type, num_blocks, config=block, causal=True)
         self.head = nn.Linear(dim, ACTION_DIM)
 
     def token_poses(self, eef_pose: SE3, batch: int) -> SE3:

@@ -28,7 +28,7 @@ from torch import Tensor, nn
 from geotok import FeatureType, GeometricTokens, PoseTokenizer, RayTokenizer
 from geotok.cameras import camera_from_parameters
 from geotok.groups import SE3
-from geotok.nn import GeometricTransformerEncoder
+from geotok.nn import BlockConfig, GeometricTransformerEncoder
 
 from raven.backbone import ResNetBackbone
 
@@ -64,7 +64,9 @@ class RavenEncoder(nn.Module):
         feature_type: the token feature type (paper: ``64s+64v+64p``).
         backbone: the image backbone (shared by all cameras).
         n_obs_steps: ``To``.
-        num_blocks, num_heads, ffn_multiplier, dropout: of the transformer.
+        num_blocks: transformer blocks.
+        block: the :class:`geotok.nn.BlockConfig` of every block (RAVEN's:
+            :meth:`raven.config.ModelConfig.block_config`).
 
     Input (batch ``B``): ``obs`` as in the "Training samples" contract (``rgb (B, To, 3, h, w)``, ...)
     and the normalized gripper states, one ``(B, To, G_a)`` tensor per arm.
@@ -82,9 +84,7 @@ class RavenEncoder(nn.Module):
         backbone: ResNetBackbone,
         n_obs_steps: int = 2,
         num_blocks: int = 2,
-        num_heads: int = 8,
-        ffn_multiplier: int = 2,
-        dropout: float = 0.0,
+        block: BlockConfig,
     ) -> None:
         super().__init__()
         if len(cameras) == 0:
@@ -110,13 +110,7 @@ class RavenEncoder(nn.Module):
         self.pose_tokenizers = nn.ModuleList([PoseTokenizer(g, self.feature_type) for g in self.gripper_dims])
         self.step_embedding = nn.Parameter(torch.zeros(self.n_obs_steps, self.feature_type.scalars))
         nn.init.normal_(self.step_embedding, std=0.02)
-        self.transformer = GeometricTransformerEncoder(
-            self.feature_type,
-            num_layers=num_blocks,
-            num_heads=num_heads,
-            hidden_dim=ffn_multiplier * self.feature_type.dim,
-            dropout=dropout,
-        )
+        self.transformer = GeometricTransformerEncoder(self.feature_type, num_blocks, block)
 
     def tokenize(self, obs: Mapping[str, Any], gripper_states: Sequence[Tensor]) -> GeometricTokens:
         """Observation -> input tokens (before the transformer), ``(B, To * N_step)``."""

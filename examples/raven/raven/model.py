@@ -60,6 +60,7 @@ class RavenModel(nn.Module):
         self.robots = list(mc.robots)
         self.normalizer = Normalizer(mc.gripper_dims)
         backbone = build_backbone(mc.backbone_widths, mc.backbone_blocks, mc.pretrained_backbone, mc.backbone_strides)
+        block = mc.block_config()  # one transformer-block configuration for the encoder and the decoder
         self.encoder = RavenEncoder(
             cameras=mc.cameras,
             camera_models=mc.camera_models,
@@ -69,20 +70,16 @@ class RavenModel(nn.Module):
             backbone=backbone,
             n_obs_steps=mc.n_obs_steps,
             num_blocks=mc.encoder_blocks,
-            num_heads=mc.num_heads,
-            ffn_multiplier=mc.ffn_multiplier,
-            dropout=mc.dropout,
+            block=block,
         )
         self.decoder = RelativeActionDecoder(
             mc.feature_type,
             num_arms=len(mc.robots),
             horizon=mc.horizon,
             num_blocks=mc.decoder_blocks,
-            num_heads=mc.num_heads,
+            block=block,
             time_embedding_dim=mc.time_embedding_dim,
             time_embedding_scale=mc.time_embedding_scale,
-            ffn_multiplier=mc.ffn_multiplier,
-            dropout=mc.dropout,
             self_attention=mc.decoder_self_attention,
         )
         self.flow = FlowMatching(fc.num_steps, fc.schedule, fc.exp_scale, fc.noise_scale, fc.sample_noise_scale)

@@ -75,7 +75,7 @@ class RavenAbsModel(PolicyModel):
         self.encoder = RavenEncoder(
             cameras=mc.cameras, camera_models=mc.camera_models, robots=mc.robots, gripper_dims=mc.gripper_dims,
             feature_type=ft, backbone=backbone, n_obs_steps=mc.n_obs_steps, num_blocks=mc.encoder_blocks,
-            num_heads=mc.num_heads, ffn_multiplier=mc.ffn_multiplier, dropout=mc.dropout,
+            block=mc.block_config(),
         )
         self.pool = GlobalPool(ft, return_parts=True)
         self.time_embedding = SinusoidalTimeEmbedding(mc.time_embedding_dim, mc.time_embedding_scale)
