@@ -25,6 +25,7 @@ from geotok.testing.strategies import se3_elements
 from raven.config import preset
 from raven.model import RavenModel
 from raven.policy import RavenPolicy
+from raven.sim.world_frame import transform_action, transform_observation
 
 IMAGE = 36  # small images: 3 x 3 feature cells per camera
 
@@ -94,20 +95,9 @@ def random_obs(cfg, batch: int, seed: int) -> dict:
     return {"cameras": cams, "robots": robots}
 
 
-def _move_world(g: SE3, obs: dict) -> dict:
-    """The global action on an observation: extrinsics and end-effector poses left-multiplied by g."""
-    gm = g.as_matrix()
-    out = {"cameras": {}, "robots": {}}
-    for c, cam in obs["cameras"].items():
-        out["cameras"][c] = dict(cam, extrinsics=gm @ cam["extrinsics"])
-    for r, rob in obs["robots"].items():
-        pose = g @ SE3.from_pos_quat_wxyz(rob["eef_pos"], rob["eef_quat_wxyz"])
-        pos, quat = pose.to_pos_quat_wxyz()
-        out["robots"][r] = dict(rob, eef_pos=pos, eef_quat_wxyz=quat)
-    return out
-
-
-move_world = GroupAction(_move_world, "move_world")
+# the global action on an observation (extrinsics and end-effector poses left-multiplied by g): the one
+# the world-frame evaluation applies, here on batches of tensors
+move_world = GroupAction(lambda g, obs: transform_observation(obs, g), "move_world")
 rotate_matrices = GroupAction(lambda g, R: g.rotation @ R, "rotate_matrices")
 
 # a global g (batch shape ()), drawn near identity, near pi, with large translations, ...
@@ -161,7 +151,7 @@ def test_relative_actions_depend_on_the_observation():
     assert (model.sample(other_images, noise=noise) - base).abs().max() > 1e-6
     # moving only the cameras (not the robot) is not a global motion: the actions change
     g = SE3.random((), generator=torch.Generator().manual_seed(3), dtype=torch.float64)
-    moved = _move_world(g, obs)
+    moved = transform_observation(obs, g)
     moved["robots"] = obs["robots"]
     assert (model.sample(moved, noise=noise) - base).abs().max() > 1e-6
 
@@ -196,7 +186,7 @@ def test_policy_absolute_targets_move_with_the_world(g, seed):
         return policy.predict_action_chunk(second, noise=noise)
 
     a = run(obs_t)
-    b = run(_move_world(g, obs_t))
+    b = run(transform_observation(obs_t, g))
     R, t = g.rotation.numpy(), g.translation.numpy()
     for r in cfg.model.robots:
         assert a[r]["target_pos"].shape == (cfg.model.horizon, 3)
@@ -263,11 +253,7 @@ def _random_actions(cfg, batch: int, seed: int) -> dict:
 
 def _move_batch(g: SE3, batch: dict) -> dict:
     """The global action on a training batch: the observation and the absolute action targets."""
-    action = {}
-    for r, a in batch["action"].items():
-        pos, quat = (g @ SE3.from_pos_quat_wxyz(a["target_pos"], a["target_quat_wxyz"])).to_pos_quat_wxyz()
-        action[r] = dict(a, target_pos=pos, target_quat_wxyz=quat)
-    return dict(batch, obs=_move_world(g, batch["obs"]), action=action)
+    return dict(batch, obs=transform_observation(batch["obs"], g), action=transform_action(batch["action"], g))
 
 
 move_batch = GroupAction(_move_batch, "move_batch")

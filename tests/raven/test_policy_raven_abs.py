@@ -21,9 +21,8 @@ from raven.policies import build_model, get_policy
 from raven.policies.raven_abs import EquivariantUnet1d, RavenAbsModel
 from raven.synthetic import write_synthetic_dataset
 from raven.training import train
-from test_model_equivariance import _move_world, random_obs, tiny_config
+from test_model_equivariance import move_world, random_obs, tiny_config
 
-move_world = GroupAction(_move_world, "move_world")
 rotate_matrices = GroupAction(lambda g, R: g.rotation @ R, "rotate_matrices")
 
 
