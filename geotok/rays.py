@@ -166,8 +166,15 @@ def cell_centers(
     return torch.stack([uu, vv], dim=-1)
 
 
-def as_extrinsics(extrinsics: Any, name: str = "extrinsics") -> SE3:
+def as_extrinsics(extrinsics: Any, name: str = "extrinsics", *, validate: bool = True) -> SE3:
     """Validate camera-to-world extrinsics given as an :class:`~geotok.groups.SE3` or a ``(..., 4, 4)`` tensor.
+
+    Args:
+        extrinsics: the poses.
+        name: the argument name in error messages.
+        validate: check the values (finite; for a matrix, rigid). ``False`` trusts an ``SE3`` that was
+            validated where the data entered and reads no tensor value (no host-device
+            synchronisation); a matrix is then converted unchecked. Types and shapes are always checked.
 
     Raises:
         ValueError: wrong shape, NaN/inf, or a matrix that is not a rigid transform.
@@ -178,15 +185,15 @@ def as_extrinsics(extrinsics: Any, name: str = "extrinsics") -> SE3:
     elif isinstance(extrinsics, Tensor):
         if extrinsics.ndim < 2 or extrinsics.shape[-2:] != (4, 4):
             raise ValueError(f"{name} must be an SE3 or a tensor of shape (..., 4, 4), got {tuple(extrinsics.shape)}")
-        if values_checked() and not bool(torch.isfinite(extrinsics.detach()).all()):
+        if validate and values_checked() and not bool(torch.isfinite(extrinsics.detach()).all()):
             raise ValueError(f"{name} must be finite, got NaN or infinite values")
         try:
-            pose = SE3.from_matrix(extrinsics)
+            pose = SE3.from_matrix(extrinsics, validate=validate)
         except ValueError as exc:
             raise ValueError(f"{name} is not a rigid camera-to-world transform: {exc}") from None
     else:
         raise TypeError(f"{name} must be an SE3 or a torch.Tensor of shape (..., 4, 4), got {type(extrinsics).__name__}")
-    if values_checked() and not (
+    if validate and values_checked() and not (
         bool(torch.isfinite(pose.rotation.detach()).all()) and bool(torch.isfinite(pose.translation.detach()).all())
     ):
         raise ValueError(f"{name} must be finite, got NaN or infinite values")
@@ -202,6 +209,7 @@ def ray_frames(
     stride: Any = None,
     offset: Any = None,
     return_valid: bool = False,
+    validate: bool = True,
 ) -> SE3 | tuple[SE3, Tensor]:
     """One SE(3) pose per feature-map cell (construction in :mod:`geotok.rays`).
 
@@ -216,6 +224,9 @@ def ray_frames(
         offset: see :func:`cell_centers`.
         return_valid: also return the validity mask (``False`` for cells outside a fisheye's domain,
             whose frames are finite placeholders on the domain's border).
+        validate: check the values of ``camera`` (not mirrored) and ``extrinsics`` (see
+            :func:`as_extrinsics`). ``False`` is the trusted path for inputs validated where the data
+            entered: it reads no tensor value, so it performs no host-device synchronisation.
 
     Returns:
         ``SE3`` of shape ``(*batch, H' * W')`` (dtype: the promoted dtype of camera and extrinsics) in row-major cell order (``i * W' + j``, the order of
@@ -229,12 +240,12 @@ def ray_frames(
     """
     if not isinstance(camera, CameraModel):
         raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
-    if values_checked() and bool(camera.is_mirrored.any()):
+    if validate and values_checked() and bool(camera.is_mirrored.any()):
         raise ValueError(
             "camera is mirrored (fx * fy < 0, e.g. from a single-axis flip): its ray frames would be left-handed; "
             "flip both axes (a 180 degree roll, exact) or don't flip"
         )
-    pose = None if extrinsics is None else as_extrinsics(extrinsics)
+    pose = None if extrinsics is None else as_extrinsics(extrinsics, validate=validate)
     ext_shape = torch.Size() if pose is None else pose.shape
     try:
         batch = torch.broadcast_shapes(camera.batch_shape, ext_shape)

@@ -22,6 +22,7 @@ import torch
 from torch import Tensor, nn
 
 from geotok.cameras.base import CameraModel
+from geotok.cameras.pinhole import PinholeCamera
 from geotok.features import FeatureType
 from geotok.groups.se3 import SE3
 from geotok.groups.validation import values_checked
@@ -85,6 +86,7 @@ class RayTokenizer(nn.Module):
         *,
         stride: Any = None,
         offset: Any = None,
+        validate: bool = True,
     ) -> GeometricTokens:
         """Tokenize one camera's feature map.
 
@@ -96,10 +98,16 @@ class RayTokenizer(nn.Module):
                 shape broadcastable to ``B``.
             stride: overrides the module's cell geometry for this call.
             offset: overrides the module's cell geometry for this call.
+            validate: check the values of ``camera`` and ``extrinsics`` (see :func:`~geotok.rays.ray_frames`)
+                and drop an all-valid mask. ``False`` is the trusted path for a camera and an ``SE3``
+                validated where the data entered: no tensor value is read (no host-device
+                synchronisation), and the mask is decided by the camera model alone: ``None`` for a
+                pinhole (every pixel unprojects), the validity of every cell otherwise.
 
         Returns:
             :class:`~geotok.tokens.GeometricTokens` with features ``(*B, H' W', dim)`` and poses
-            ``(*B, H' W')``; the mask is ``None`` unless some cells lie outside a fisheye's valid domain.
+            ``(*B, H' W')``; the mask is ``None`` unless some cells lie outside a fisheye's valid domain
+            (with ``validate=False``: unless the camera is not a pinhole).
         """
         if not isinstance(feature_map, Tensor) or not feature_map.is_floating_point():
             raise TypeError("feature_map must be a floating-point tensor of shape (*B, C, H', W')")
@@ -111,10 +119,13 @@ class RayTokenizer(nn.Module):
             raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
         batch = feature_map.shape[:-3]
         Hf, Wf = feature_map.shape[-2:]
-        pose = as_extrinsics(extrinsics)
         if stride is None and offset is None:
             stride, offset = self.stride, self.offset
-        frames, valid = ray_frames(camera, pose, feature_size=(Hf, Wf), stride=stride, offset=offset, return_valid=True)
+        if extrinsics is None:  # ray_frames would give camera-frame tokens: a tokenizer needs the pose
+            as_extrinsics(extrinsics)
+        # the extrinsics are checked (once) by ray_frames
+        frames, valid = ray_frames(camera, extrinsics, feature_size=(Hf, Wf), stride=stride, offset=offset,
+                                   return_valid=True, validate=validate)
         if len(frames.shape) - 1 > len(batch):
             raise ValueError(
                 f"camera/extrinsics batch shape {tuple(frames.shape[:-1])} has more dimensions than the feature map's "
@@ -130,8 +141,10 @@ class RayTokenizer(nn.Module):
             ) from None
         cells = feature_map.flatten(-2).transpose(-1, -2)  # (*B, H' W', C), row-major cells
         feats = self.proj(cells)  # (*B, H' W', dim)
-        # an all-valid mask is dropped eagerly; compiled code keeps it (same outputs, no graph break)
-        mask = None if values_checked() and bool(valid.all()) else valid
+        if not validate:  # trusted: decided by the camera model, no value read
+            mask = None if isinstance(camera, PinholeCamera) else valid
+        else:  # an all-valid mask is dropped eagerly; compiled code keeps it (same outputs, no graph break)
+            mask = None if values_checked() and bool(valid.all()) else valid
         return GeometricTokens(feats, _cast_pose(frames, feats.dtype), self.feature_type, mask)
 
     def forward_views(self, views: Sequence[tuple[Tensor, CameraModel, Any]]) -> GeometricTokens:
@@ -202,17 +215,19 @@ class PoseTokenizer(nn.Module):
             self.linear = None
             self.constant = nn.Parameter(torch.zeros(self.feature_type.dim))
 
-    def forward(self, pose: Any, state: Tensor | None = None) -> GeometricTokens:
+    def forward(self, pose: Any, state: Tensor | None = None, *, validate: bool = True) -> GeometricTokens:
         """Make the token.
 
         Args:
             pose: the token's pose (frame-to-world), ``SE3`` of batch shape ``B`` or ``(*B, 4, 4)``.
             state: ``(*B, state_dim)``; required when ``state_dim > 0``, must be ``None`` otherwise.
+            validate: check the pose's values (:func:`~geotok.rays.as_extrinsics`); ``False`` trusts an
+                ``SE3`` validated where the data entered (no host-device synchronisation).
 
         Returns:
             :class:`~geotok.tokens.GeometricTokens` with features ``(*B, 1, dim)`` and poses ``(*B, 1)``.
         """
-        pose = as_extrinsics(pose, "pose")
+        pose = as_extrinsics(pose, "pose", validate=validate)
         batch = pose.shape
         if self.linear is not None:
             if state is None:

@@ -6,6 +6,8 @@
 * :mod:`geotok.testing.equivariance`: group actions and :func:`assert_equivariant`, which infers
   the actions of a module that declares ``input_types`` and ``output_types``.
 * :mod:`geotok.testing.tolerances`: the default tolerances per dtype.
+* :mod:`geotok.testing.sync`: :func:`count_host_syncs` / :func:`assert_no_host_sync`, the calls
+  that would synchronise host and device during a forward pass.
 
 ``geotok.testing.strategies`` needs `hypothesis <https://hypothesis.readthedocs.io>`_; it is
 imported lazily, so the equivariance checks work without it.
@@ -36,6 +38,7 @@ from geotok.testing.equivariance import (
     transform_points,
     transform_tokens,
 )
+from geotok.testing.sync import SYNCHRONISING_CALLS, HostSyncCount, assert_no_host_sync, count_host_syncs
 from geotok.testing.tolerances import TOLERANCES, Tolerance, default_tolerance
 
 __all__ = [
@@ -46,14 +49,18 @@ __all__ = [
     "infer_actions",
     "EquivarianceReport",
     "GroupAction",
+    "HostSyncCount",
     "LeafError",
+    "SYNCHRONISING_CALLS",
     "TOLERANCES",
     "Tolerance",
     "as_action",
     "assert_equivariant",
     "assert_invariant",
+    "assert_no_host_sync",
     "by_representation",
     "check_equivariance",
+    "count_host_syncs",
     "default_tolerance",
     "invariant",
     "left_multiply_poses",

@@ -26,31 +26,12 @@ import torch
 from torch import Tensor, nn
 
 from geotok import FeatureType, GeometricTokens, PoseTokenizer, RayTokenizer
-from geotok.cameras import camera_from_parameters
-from geotok.groups import SE3
 from geotok.nn import BlockConfig, GeometricTransformerEncoder
 
 from raven.backbone import ResNetBackbone
+from raven.observation import Observation, ObservationProcessor
 
-__all__ = ["RavenEncoder", "eef_poses"]
-
-
-def eef_poses(robots: Mapping[str, Mapping[str, Tensor]], names: Sequence[str]) -> SE3:
-    """End-effector poses ``SE3 (B, To, A)`` from the batch's ``robots`` dict (arms in ``names`` order)."""
-    poses = []
-    for name in names:
-        arm = robots[name]
-        q = arm["eef_quat_wxyz"]
-        q = q / q.norm(dim=-1, keepdim=True)  # float32 storage: renormalize before the unit check
-        poses.append(SE3.from_pos_quat_wxyz(arm["eef_pos"], q))
-    return SE3.stack(poses, dim=-1)
-
-
-def _extrinsics(matrix: Tensor) -> SE3:
-    """Camera-to-world poses from ``(..., 4, 4)`` matrices, re-orthonormalized (float32 storage)."""
-    from geotok.groups import project_to_so3
-
-    return SE3(project_to_so3(matrix[..., :3, :3]), matrix[..., :3, 3])
+__all__ = ["RavenEncoder"]
 
 
 class RavenEncoder(nn.Module):
@@ -99,6 +80,9 @@ class RavenEncoder(nn.Module):
         self.cameras, self.camera_models = list(cameras), list(camera_models)
         self.robots, self.gripper_dims = list(robots), [int(g) for g in gripper_dims]
         self.n_obs_steps = int(n_obs_steps)
+        #: validates an observation dict once and builds its typed form (camera models, SE3 poses)
+        self.processor = ObservationProcessor(self.cameras, self.camera_models, self.robots, self.gripper_dims,
+                                              self.n_obs_steps)
         self.backbone = backbone
         geometry = backbone.feature_geometry()
         self.ray_tokenizers = nn.ModuleDict(
@@ -112,43 +96,37 @@ class RavenEncoder(nn.Module):
         nn.init.normal_(self.step_embedding, std=0.02)
         self.transformer = GeometricTransformerEncoder(self.feature_type, num_blocks, block)
 
-    def tokenize(self, obs: Mapping[str, Any], gripper_states: Sequence[Tensor]) -> GeometricTokens:
-        """Observation -> input tokens (before the transformer), ``(B, To * N_step)``."""
-        cams, robots = obs["cameras"], obs["robots"]
-        missing = [c for c in self.cameras if c not in cams]
-        if missing:
-            raise ValueError(f"obs: cameras {missing} missing (has {sorted(cams)})")
-        first = cams[self.cameras[0]]["rgb"]
-        if first.ndim != 5 or first.shape[1] != self.n_obs_steps:
-            raise ValueError(f"obs: rgb expected (B, {self.n_obs_steps}, 3, h, w), got {tuple(first.shape)}")
-        B, To = first.shape[:2]
+    def tokenize(self, obs: Observation | Mapping[str, Any], gripper_states: Sequence[Tensor]) -> GeometricTokens:
+        """Observation -> input tokens (before the transformer), ``(B, To * N_step)``.
+
+        ``obs`` is an :class:`~raven.observation.Observation` (trusted: nothing is validated again, no
+        host-device synchronisation) or the observation dict, which :attr:`processor` validates first.
+        """
+        obs = self.processor(obs, dtype=self.step_embedding.dtype)
+        B, To = obs.batch_shape
         dtype = self.step_embedding.dtype
 
         # 1 + 2: backbone and ray tokens, cameras of the same size in one backbone call
+        views = obs.cameras
         by_size: dict[tuple[int, int], list[str]] = {}
         for c in self.cameras:
-            by_size.setdefault(tuple(cams[c]["rgb"].shape[-2:]), []).append(c)
+            by_size.setdefault(tuple(views[c].image.shape[-2:]), []).append(c)
         feature_maps: dict[str, Tensor] = {}
         for (h, w), names in by_size.items():
-            images = torch.cat([cams[c]["rgb"].reshape(B * To, 3, h, w) for c in names], 0)
+            images = torch.cat([views[c].image.reshape(B * To, 3, h, w) for c in names], 0)
             maps = self.backbone(images)
             for c, m in zip(names, maps.split(B * To, 0)):
                 feature_maps[c] = m
         groups: list[GeometricTokens] = []  # each (B, To, n)
-        for c, model in zip(self.cameras, self.camera_models):
-            cam = cams[c]
-            h, w = cam["rgb"].shape[-2:]
-            dist = cam.get("distortion")
-            dist = None if dist is None or model != "fisheye" else dist.to(dtype)
-            camera = camera_from_parameters(model, cam["intrinsics"].to(dtype), dist, width=int(w), height=int(h))
-            extrinsics = _extrinsics(cam["extrinsics"].to(dtype))  # (B, To)
+        for c in self.cameras:
             fmap = feature_maps[c].reshape((B, To) + feature_maps[c].shape[1:])
-            groups.append(self.ray_tokenizers[c](fmap, camera, extrinsics))  # (B, To, H'W')
+            view = views[c]  # camera model and SE3 (B, To), validated by the processor
+            groups.append(self.ray_tokenizers[c](fmap, view.camera, view.extrinsics, validate=False))  # (B, To, H'W')
 
         # 3: one token per arm at its end effector
-        poses = eef_poses({r: {k: v.to(dtype) for k, v in robots[r].items()} for r in self.robots}, self.robots)
+        poses = obs.eef_poses(self.robots)  # (B, To, A)
         for a in range(len(self.robots)):
-            groups.append(self.pose_tokenizers[a](poses[..., a], gripper_states[a].to(dtype)))  # (B, To, 1)
+            groups.append(self.pose_tokenizers[a](poses[..., a], gripper_states[a].to(dtype), validate=False))  # (B, To, 1)
 
         # 4: per-step embedding on the scalar channels, then all steps in one token set
         tokens = GeometricTokens.cat(groups, dim=-1)  # (B, To, N_step)
@@ -159,6 +137,7 @@ class RavenEncoder(nn.Module):
         mask = None if tokens.mask is None else tokens.mask.reshape(B, To * N)
         return GeometricTokens(f.reshape(B, To * N, -1), tokens.poses.reshape(B, To * N), self.feature_type, mask)
 
-    def forward(self, obs: Mapping[str, Any], gripper_states: Sequence[Tensor]) -> GeometricTokens:
+    def forward(self, obs: Observation | Mapping[str, Any], gripper_states: Sequence[Tensor]) -> GeometricTokens:
+        """Observation (see :meth:`tokenize`) -> output tokens of the transformer, ``(B, To * N_step)``."""
         return self.transformer(self.tokenize(obs, gripper_states))
 

@@ -148,7 +148,7 @@ class RavenInference(nn.Module):
     def forward(self, *inputs: Tensor) -> tuple[Tensor, ...]:
         *flat, noise = inputs
         m = self.model
-        obs = self.unflatten(flat)
+        obs = m.prepare_observation(self.unflatten(flat))  # validated once (at tracing), typed
         scene = m.encode(obs)
         pose = m.current_eef_pose(obs)
         context = m.decoder.prepare(pose, scene, cache_memory=True)

@@ -31,9 +31,10 @@ from raven.actions import ACTION_DIM, GRIPPER, ROTATION, TRANSLATION, absolute_t
 from raven.backbone import build_backbone
 from raven.config import Config
 from raven.decoder import RelativeActionDecoder
-from raven.encoder import RavenEncoder, eef_poses
+from raven.encoder import RavenEncoder
 from raven.flow import FlowMatching
 from raven.normalize import Normalizer
+from raven.observation import Observation, pose_from_pos_quat_wxyz, unit_quat_wxyz
 
 __all__ = ["RavenModel", "fit_normalizer"]
 
@@ -92,27 +93,29 @@ class RavenModel(nn.Module):
         return self.decoder.head.weight.dtype
 
     # -- pieces ------------------------------------------------------------------------------------
-    def current_eef_pose(self, obs: Mapping[str, Any]) -> SE3:
-        """``SE3 (B, A)``: every arm's end-effector pose at the last observation step ``t``."""
-        robots = {r: {k: v[:, -1].to(self.dtype) for k, v in obs["robots"][r].items()} for r in self.robots}
-        return eef_poses(robots, self.robots)
+    def prepare_observation(self, obs: Mapping[str, Any] | Observation) -> Observation:
+        """The observation dict validated once and typed (:mod:`raven.observation`), geometry in the model's dtype;
+        an :class:`~raven.observation.Observation` passes through. Run it on the host before moving a batch to the
+        device: the methods below take its result without any host-device synchronisation."""
+        return self.encoder.processor(obs, dtype=self.dtype)
 
-    def encode(self, obs: Mapping[str, Any]):
+    def current_eef_pose(self, obs: Mapping[str, Any] | Observation) -> SE3:
+        """``SE3 (B, A)``: every arm's end-effector pose at the last observation step ``t``."""
+        return self.prepare_observation(obs).eef_poses(self.robots)[:, -1]
+
+    def encode(self, obs: Mapping[str, Any] | Observation):
         """Observation history -> scene tokens (:class:`~geotok.GeometricTokens` ``(B, N)``)."""
-        states = [
-            self.normalizer.normalize_gripper_state(a, obs["robots"][r]["gripper"].to(self.dtype))
-            for a, r in enumerate(self.robots)
-        ]
+        obs = self.prepare_observation(obs)
+        states = [self.normalizer.normalize_gripper_state(a, obs.arms[r].gripper) for a, r in enumerate(self.robots)]
         return self.encoder(obs, states)
 
-    def relative_actions(self, obs: Mapping[str, Any], action: Mapping[str, Any]) -> Tensor:
+    def relative_actions(self, obs: Mapping[str, Any] | Observation, action: Mapping[str, Any]) -> Tensor:
         """Absolute targets of a batch -> relative actions ``(B, A, Ta, 10)`` (not normalized)."""
         pose = self.current_eef_pose(obs)
         rel = []
         for a, r in enumerate(self.robots):
             act = action[r]
-            q = act["target_quat_wxyz"].to(self.dtype)
-            q = q / q.norm(dim=-1, keepdim=True)
+            q = unit_quat_wxyz(act["target_quat_wxyz"].to(self.dtype))
             rel.append(absolute_to_relative(pose[:, a], act["target_pos"].to(self.dtype), q, act["gripper"].to(self.dtype)))
         return torch.stack(rel, 1)
 
@@ -124,7 +127,7 @@ class RavenModel(nn.Module):
             ``{"loss", "loss_translation", "loss_rotation", "loss_gripper"}`` (scalars); ``loss`` is
             the weighted sum that is optimised.
         """
-        obs = batch["obs"]
+        obs = self.prepare_observation(batch["obs"])  # validated once; typed values below
         x1 = self.normalizer.normalize_actions(self.relative_actions(obs, batch["action"]))
         scene = self.encode(obs)
         pose = self.current_eef_pose(obs)
@@ -168,7 +171,7 @@ class RavenModel(nn.Module):
     @torch.inference_mode()
     def sample(
         self,
-        obs: Mapping[str, Any],
+        obs: Mapping[str, Any] | Observation,
         noise: Tensor | None = None,
         generator: torch.Generator | None = None,
         *,
@@ -180,11 +183,19 @@ class RavenModel(nn.Module):
         tokens are computed once too (``cache_memory``) and reused by the ``K`` flow steps.
 
         Args:
-            obs: observation history batch (``rgb (B, To, 3, h, w)``, ...).
+            obs: observation history batch: an :class:`~raven.observation.Observation` (from
+                :meth:`prepare_observation`: then sampling performs no host-device synchronisation) or the
+                dict (``rgb (B, To, 3, h, w)``, ...), validated first.
             noise: optional fixed ``x0`` of shape ``(B, A, Ta, 10)`` (then sampling is deterministic).
             generator: for the noise when ``noise`` is not given.
             cache_memory: reuse the scene's keys/values over the flow steps (same result, faster).
         """
+        return self._sample(self.prepare_observation(obs), noise, generator, cache_memory)[0]
+
+    def _sample(
+        self, obs: Observation, noise: Tensor | None, generator: torch.Generator | None, cache_memory: bool = True
+    ) -> tuple[Tensor, SE3]:
+        """:meth:`sample` of a typed observation, and the current end-effector poses ``SE3 (B, A)`` it used."""
         scene = self.encode(obs)
         pose = self.current_eef_pose(obs)
         B = pose.shape[0]
@@ -199,16 +210,15 @@ class RavenModel(nn.Module):
             device=pose.translation.device,
             generator=generator,
         )
-        return self.normalizer.unnormalize_actions(x1)
+        return self.normalizer.unnormalize_actions(x1), pose
 
     @torch.inference_mode()
     def predict_absolute(
-        self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
+        self, obs: Mapping[str, Any] | Observation, noise: Tensor | None = None, generator: torch.Generator | None = None
     ) -> dict[str, dict[str, Tensor]]:
         """Absolute world-frame targets per arm: ``{arm: {"target_pos" (B, Ta, 3), "target_quat_wxyz"
         (B, Ta, 4), "gripper" (B, Ta, 1)}}``."""
-        rel = self.sample(obs, noise, generator)
-        pose = self.current_eef_pose(obs)
+        rel, pose = self._sample(self.prepare_observation(obs), noise, generator)  # the pose is computed once
         out = {}
         for a, r in enumerate(self.robots):
             pos, quat, grip = relative_to_absolute(pose[:, a], rel[:, a])
@@ -238,14 +248,13 @@ def fit_normalizer(model: RavenModel, dataset: Any, *, max_samples: int = 4096, 
     dtype = torch.float64
     for r in model.robots:
         rob, act = low["robots"][r], low["actions"][r]
-        q = torch.as_tensor(rob["eef_quat_wxyz"][t], dtype=dtype)
-        pose = SE3.from_pos_quat_wxyz(torch.as_tensor(rob["eef_pos"][t], dtype=dtype), q / q.norm(dim=-1, keepdim=True))
-        tq = torch.as_tensor(act["target_quat_wxyz"][idx], dtype=dtype)
+        pose = pose_from_pos_quat_wxyz(torch.as_tensor(rob["eef_pos"][t], dtype=dtype),
+                                       torch.as_tensor(rob["eef_quat_wxyz"][t], dtype=dtype))
         rel.append(
             absolute_to_relative(
                 pose,
                 torch.as_tensor(act["target_pos"][idx], dtype=dtype),
-                tq / tq.norm(dim=-1, keepdim=True),
+                unit_quat_wxyz(torch.as_tensor(act["target_quat_wxyz"][idx], dtype=dtype)),
                 torch.as_tensor(act["gripper"][idx], dtype=dtype),
             ).reshape(-1, ACTION_DIM)
         )

@@ -15,6 +15,10 @@ intrinsics updated (:func:`raven.data.transforms.center_crop_observation`). The 
 observations form the history (the first one is repeated after :meth:`RavenPolicy.reset`). A chunk
 of ``Ta = 16`` relative actions is predicted, turned into absolute targets with the current
 end-effector poses, and the first ``n_action_steps = 8`` are queued and executed one per call.
+
+The history of a prediction is validated once, on the host, by the network's ``prepare_observation``
+(RAVEN's: :class:`raven.observation.ObservationProcessor`, which builds the camera models and ``SE3``
+poses); the typed result goes to the device, and the network's forward pass validates nothing again.
 """
 
 from __future__ import annotations
@@ -178,6 +182,10 @@ class RavenPolicy:
 
     def history_batch(self) -> dict[str, Any]:
         """The current history as a batch of one: tensors ``(1, To, ...)`` on the policy's device."""
+        return self._history(self.device)
+
+    def _history(self, device: torch.device) -> dict[str, Any]:
+        """The current history as a batch of one on ``device``."""
         if not self._obs:
             raise ValueError("obs: no observation yet; call predict_action_chunk or select_action with one")
         steps = list(self._obs)
@@ -186,7 +194,7 @@ class RavenPolicy:
                              "was False); a prediction needs the last To observations with frames")
 
         def stack(get):
-            return torch.stack([get(s) for s in steps], 0).unsqueeze(0).to(self.device)
+            return torch.stack([get(s) for s in steps], 0).unsqueeze(0).to(device)
 
         mc = self.config.model
         return {
@@ -195,11 +203,24 @@ class RavenPolicy:
         }
 
     def _predict(self, noise: Tensor | None, history: Mapping[str, Any] | None = None) -> dict[str, dict[str, np.ndarray]]:
-        batch = self.history_batch() if history is None else history
-        out = self.model.predict_absolute(batch, noise=noise, generator=self.generator)
+        # the boundary: the network's processor validates the history once and types it (raven.observation), on
+        # the host for the policy's own history; the network's forward pass then trusts it (no synchronisation)
+        batch = self._history(torch.device("cpu")) if history is None else history
+        prepare = getattr(self.model, "prepare_observation", None)
+        obs = prepare(batch) if prepare is not None else batch
+        out = self.model.predict_absolute(_to_device(obs, self.device), noise=noise, generator=self.generator)
         result = {}
         for arm, fields in out.items():
             result[arm] = {k: v[0].detach().cpu().double().numpy() for k, v in fields.items()}
             result[arm]["gripper"] = np.clip(result[arm]["gripper"], -1.0, 1.0)
         self.last_chunk = result
         return result
+
+
+def _to_device(obs: Any, device: torch.device) -> Any:
+    """A typed observation or a nested dict of tensors on ``device``."""
+    if isinstance(obs, Mapping):
+        return {k: _to_device(v, device) for k, v in obs.items()}
+    if isinstance(obs, Tensor):
+        return obs.to(device)
+    return obs.to(device)  # raven.observation.Observation

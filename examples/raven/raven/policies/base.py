@@ -54,6 +54,12 @@ class PolicyModel(nn.Module):
         :class:`raven.data.SequenceDataset` (``dataset.low_dim_arrays()`` gives every low-dimensional stream)."""
         raise NotImplementedError
 
+    def prepare_observation(self, obs: Mapping[str, Any]) -> Any:
+        """The observation batch as :meth:`predict_absolute` takes it, built where the data enters (on the host):
+        :class:`raven.policy.RavenPolicy` calls it once per prediction before moving the batch to the device. This
+        default passes the dict through; RAVEN's network validates it once and types it (:mod:`raven.observation`)."""
+        return obs
+
     @torch.no_grad()
     def predict_absolute(
         self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
