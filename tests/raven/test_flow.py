@@ -11,7 +11,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from torch import nn
 
-from raven.flow import FlowMatching, time_schedule
+from raven.flow import FlowMatching, action_loss_weights, time_schedule, weighted_action_loss
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -187,3 +187,42 @@ def test_sampler_recovers_a_gaussian_mixture(trained_velocity, sampler, min_clos
         assert float((mean - MODES[k]).norm()) < 0.15
     prior = torch.randn(4000, 2, generator=torch.Generator().manual_seed(2))
     assert float((torch.cdist(prior, MODES).min(1).values < 4 * SIGMA).float().mean()) < 0.1
+
+
+# -- the weighted loss on the action layout -------------------------------------------------------
+@settings(max_examples=25, deadline=None)
+@given(B=st.integers(1, 3), A=st.integers(1, 2), Ta=st.integers(1, 5), seed=st.integers(0, 2**16),
+       w=st.tuples(*[st.floats(0.0, 20.0)] * 3), masked=st.booleans())
+def test_weighted_action_loss_is_the_mean_over_the_steps_that_count(B, A, Ta, seed, w, masked):
+    gen = torch.Generator().manual_seed(seed)
+    err = torch.rand(B, A, Ta, 10, generator=gen, dtype=torch.float64)
+    keep = torch.rand(B, Ta, generator=gen) > 0.4 if masked else None
+    weights = action_loss_weights(*w)
+    assert weights.tolist() == [w[0]] * 3 + [w[1]] * 6 + [w[2]]
+    out = weighted_action_loss(err, weights, keep)
+    # the oracle: the kept (batch, arm, step) rows, then each part's numbers
+    rows = err.permute(0, 2, 1, 3)[keep if keep is not None else torch.ones(B, Ta, dtype=torch.bool)]  # (n, A, 10)
+    rows = rows.reshape(-1, 10)
+    parts = {"loss_translation": slice(0, 3), "loss_rotation": slice(3, 9), "loss_gripper": slice(9, 10)}
+    for name, sl in parts.items():
+        expected = rows[:, sl].mean() if len(rows) else torch.zeros((), dtype=torch.float64)
+        torch.testing.assert_close(out[name], expected)
+    total = w[0] * out["loss_translation"] + w[1] * out["loss_rotation"] + w[2] * out["loss_gripper"]
+    torch.testing.assert_close(out["loss"], total)
+    if keep is not None:  # what a padded step holds does not count
+        junk = err + 100.0 * (~keep)[:, None, :, None]
+        torch.testing.assert_close(weighted_action_loss(junk, weights, keep)["loss"], out["loss"])
+        torch.testing.assert_close(weighted_action_loss(err, weights, torch.ones_like(keep))["loss"],
+                                   weighted_action_loss(err, weights)["loss"])
+
+
+def test_weighted_action_loss_errors_name_the_argument():
+    err, w = torch.rand(2, 1, 4, 10), action_loss_weights(10.0, 10.0, 1.0)
+    with pytest.raises(ValueError, match=r"err: expected \(B, A, Ta, 10\), got \(2, 4, 10\)"):
+        weighted_action_loss(err[:, 0], w)
+    with pytest.raises(ValueError, match=r"weights: expected \(10,\), got \(9,\)"):
+        weighted_action_loss(err, w[:9])
+    with pytest.raises(ValueError, match=r"keep: expected a bool tensor \(2, 4\)"):
+        weighted_action_loss(err, w, torch.ones(2, 3, dtype=torch.bool))
+    with pytest.raises(ValueError, match="keep: expected a bool tensor"):
+        weighted_action_loss(err, w, torch.ones(2, 4))

@@ -10,6 +10,11 @@ Time convention (the one geotok uses everywhere): **noise at t = 0, data at t = 
 
 The velocity model is any callable ``v(x_t, t) -> velocity`` with ``x_t`` of shape ``(B, ...)`` and
 ``t`` of shape ``(B,)``; :class:`FlowMatching` is independent of RAVEN and tested on a toy problem.
+
+The loss of the flow-matching policies on RAVEN's action layout (10 numbers per arm and step:
+translation, 6D rotation, gripper, :mod:`raven.actions`) is kept in one place for all of them:
+:func:`action_loss_weights` builds the weight vector once, :func:`weighted_action_loss` turns the
+squared errors of a batch into the weighted loss and its three logged parts.
 """
 
 from __future__ import annotations
@@ -19,7 +24,9 @@ from typing import Callable
 import torch
 from torch import Tensor
 
-__all__ = ["FlowMatching", "time_schedule"]
+from raven.actions import ACTION_DIM, GRIPPER, ROTATION, TRANSLATION
+
+__all__ = ["FlowMatching", "time_schedule", "action_loss_weights", "weighted_action_loss"]
 
 VelocityFn = Callable[[Tensor, Tensor], Tensor]
 
@@ -151,3 +158,54 @@ class FlowMatching:
             if return_trajectory:
                 trajectory.append(x)
         return (x, trajectory) if return_trajectory else x
+
+
+# -- the weighted loss on RAVEN's action layout ---------------------------------------------------
+def action_loss_weights(translation: float, rotation: float, gripper: float) -> Tensor:
+    """The ``(10,)`` weight of every action number: ``translation`` on the 3 translation numbers,
+    ``rotation`` on the 6 of the 6D rotation, ``gripper`` on the gripper (``flow.*_weight``)."""
+    weights = torch.zeros(ACTION_DIM)
+    weights[TRANSLATION], weights[ROTATION], weights[GRIPPER] = translation, rotation, gripper
+    return weights
+
+
+def weighted_action_loss(err: Tensor, weights: Tensor, keep: Tensor | None = None) -> dict[str, Tensor]:
+    """The weighted flow-matching loss of squared errors on the action layout, and its parts.
+
+    Every part is the mean squared error over the batch, the arms, the steps that count and its
+    own action numbers; the loss weights each part by the weight of its numbers (one value per
+    part, from :func:`action_loss_weights`).
+
+    Args:
+        err: ``(B, A, Ta, 10)`` squared errors (velocity minus target, squared).
+        weights: ``(10,)`` weights from :func:`action_loss_weights`.
+        keep: ``(B, Ta)`` bool, ``True`` where a step counts (not padding); ``None``: every step
+            counts.
+
+    Returns:
+        ``{"loss", "loss_translation", "loss_rotation", "loss_gripper"}`` (scalars); ``loss`` is the
+        weighted sum that is optimised.
+    """
+    if err.ndim != 4 or err.shape[-1] != ACTION_DIM:
+        raise ValueError(f"err: expected (B, A, Ta, {ACTION_DIM}), got {tuple(err.shape)}")
+    if tuple(weights.shape) != (ACTION_DIM,):
+        raise ValueError(f"weights: expected ({ACTION_DIM},), got {tuple(weights.shape)}")
+    if keep is not None and (keep.dtype != torch.bool or tuple(keep.shape) != (err.shape[0], err.shape[2])):
+        raise ValueError(f"keep: expected a bool tensor ({err.shape[0]}, {err.shape[2]}), got {keep.dtype} {tuple(keep.shape)}")
+    if keep is None:
+        per_dim = err.mean((0, 1, 2))
+    else:
+        k = keep.to(err.dtype)[:, None, :, None]
+        per_dim = (err * k).sum((0, 1, 2)) / (k.sum() * err.shape[1]).clamp_min(1)
+    w = weights.to(err.dtype)
+    parts = {
+        "loss_translation": per_dim[TRANSLATION].mean(),
+        "loss_rotation": per_dim[ROTATION].mean(),
+        "loss_gripper": per_dim[GRIPPER].mean(),
+    }
+    loss = (
+        w[TRANSLATION][0] * parts["loss_translation"]
+        + w[ROTATION][0] * parts["loss_rotation"]
+        + w[GRIPPER][0] * parts["loss_gripper"]
+    )
+    return {"loss": loss, **parts}

@@ -27,12 +27,12 @@ from torch import Tensor, nn
 
 from geotok.groups import SE3
 
-from raven.actions import ACTION_DIM, GRIPPER, ROTATION, TRANSLATION, absolute_to_relative, relative_to_absolute
+from raven.actions import ACTION_DIM, absolute_to_relative, relative_to_absolute
 from raven.backbone import build_backbone
 from raven.config import Config
 from raven.decoder import RelativeActionDecoder
 from raven.encoder import RavenEncoder
-from raven.flow import FlowMatching
+from raven.flow import FlowMatching, action_loss_weights, weighted_action_loss
 from raven.normalize import Normalizer
 from raven.observation import Observation, pose_from_pos_quat_wxyz, unit_quat_wxyz
 
@@ -84,8 +84,7 @@ class RavenModel(nn.Module):
             self_attention=mc.decoder_self_attention,
         )
         self.flow = FlowMatching(fc.num_steps, fc.schedule, fc.exp_scale, fc.noise_scale, fc.sample_noise_scale)
-        weights = torch.zeros(ACTION_DIM)
-        weights[TRANSLATION], weights[ROTATION], weights[GRIPPER] = fc.translation_weight, fc.rotation_weight, fc.gripper_weight
+        weights = action_loss_weights(fc.translation_weight, fc.rotation_weight, fc.gripper_weight)
         self.register_buffer("loss_weights", weights, persistent=False)
 
     @property
@@ -141,24 +140,11 @@ class RavenModel(nn.Module):
         x_t, t, target = self.flow.training_pair(x1, generator=generator)
         velocity = self.decoder.velocity(x_t, t, context)
         err = (velocity - target) ** 2  # (B k, A, Ta, 10)
+        keep = None  # every step counts
         if self.config.flow.mask_padded_actions and "action_is_pad" in batch:
             pad = batch["action_is_pad"]
-            keep = (~(pad.repeat_interleave(k, 0) if k > 1 else pad)).to(err.dtype)[:, None, :, None]
-            per_dim = (err * keep).sum((0, 1, 2)) / (keep.sum() * err.shape[1]).clamp_min(1)
-        else:
-            per_dim = err.mean((0, 1, 2))
-        w = self.loss_weights.to(err.dtype)
-        parts = {
-            "loss_translation": per_dim[TRANSLATION].mean(),
-            "loss_rotation": per_dim[ROTATION].mean(),
-            "loss_gripper": per_dim[GRIPPER].mean(),
-        }
-        loss = (
-            w[TRANSLATION][0] * parts["loss_translation"]
-            + w[ROTATION][0] * parts["loss_rotation"]
-            + w[GRIPPER][0] * parts["loss_gripper"]
-        )
-        return {"loss": loss, **parts}
+            keep = ~(pad.repeat_interleave(k, 0) if k > 1 else pad)
+        return weighted_action_loss(err, self.loss_weights, keep)
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
         """Same as :meth:`compute_loss` (so DistributedDataParallel sees a forward call)."""

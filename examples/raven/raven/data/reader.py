@@ -195,8 +195,8 @@ def episode_summary(f: Any) -> dict[str, Any]:
     """What ``meta.json`` indexes of an open (structurally checked) episode file.
 
     Returns:
-        ``{"num_steps", "cameras": {name: {"model", "height", "width"}}, "robots": {name: {"gripper_dim"}},
-        "success", "key"}`` (``key`` is the episode's :data:`~raven.data.layout.EPISODE_KEY`).
+        A dict with ``num_steps``; ``cameras``, name -> ``{"model", "height", "width"}``; ``robots``,
+        name -> ``{"gripper_dim"}``; ``success``; and ``key``, the episode's :data:`~raven.data.layout.EPISODE_KEY`.
     """
     meta = json.loads(f.attrs.get("metadata", "{}"))
     return {

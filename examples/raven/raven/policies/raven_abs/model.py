@@ -34,7 +34,7 @@ from geotok.nn.embedding import SinusoidalTimeEmbedding
 from raven.actions import ACTION_DIM, GRIPPER, ROTATION, TRANSLATION, absolute_to_vectors
 from raven.backbone import build_backbone
 from raven.encoder import RavenEncoder
-from raven.flow import FlowMatching
+from raven.flow import FlowMatching, action_loss_weights, weighted_action_loss
 from raven.normalize import MinMax
 from raven.policies.base import PolicyModel
 from raven.policies.raven_abs.unet import EquivariantUnet1d
@@ -89,8 +89,7 @@ class RavenAbsModel(PolicyModel):
         self.gripper_action = nn.ModuleList([MinMax(1) for _ in self.robots])
         #: isotropic scale of the positions relative to the offset (one number: a per-axis one is not equivariant)
         self.register_buffer("position_scale", torch.ones(()))
-        weights = torch.zeros(ACTION_DIM)
-        weights[TRANSLATION], weights[ROTATION], weights[GRIPPER] = fc.translation_weight, fc.rotation_weight, fc.gripper_weight
+        weights = action_loss_weights(fc.translation_weight, fc.rotation_weight, fc.gripper_weight)
         self.register_buffer("loss_weights", weights, persistent=False)
 
     @property
@@ -145,16 +144,8 @@ class RavenAbsModel(PolicyModel):
         x1 = self.normalize(self.target_vectors(batch["action"]), offset)
         x_t, t, target = self.flow.training_pair(x1, generator=generator)
         err = (self.velocity(x_t, t, scalars, vectors) - target) ** 2
-        if self.config.flow.mask_padded_actions and "action_is_pad" in batch:
-            keep = (~batch["action_is_pad"]).to(err.dtype)[:, None, :, None]
-            per_dim = (err * keep).sum((0, 1, 2)) / (keep.sum() * err.shape[1]).clamp_min(1)
-        else:
-            per_dim = err.mean((0, 1, 2))
-        w = self.loss_weights.to(err.dtype)
-        parts = {"loss_translation": per_dim[TRANSLATION].mean(), "loss_rotation": per_dim[ROTATION].mean(),
-                 "loss_gripper": per_dim[GRIPPER].mean()}
-        loss = w[0] * parts["loss_translation"] + w[3] * parts["loss_rotation"] + w[9] * parts["loss_gripper"]
-        return {"loss": loss, **parts}
+        mask = self.config.flow.mask_padded_actions and "action_is_pad" in batch
+        return weighted_action_loss(err, self.loss_weights, ~batch["action_is_pad"] if mask else None)
 
     @torch.no_grad()
     def fit_statistics(self, dataset: Any, *, max_samples: int = 4096, seed: int = 0) -> None:
