@@ -26,7 +26,6 @@ irrep, ``<p>`` its parity letter (``e`` for even ``l``, ``o`` for odd ``l``; opt
 from __future__ import annotations
 
 import functools
-import operator
 import re
 from dataclasses import dataclass, field
 from typing import Any, Mapping, NamedTuple
@@ -34,9 +33,10 @@ from typing import Any, Mapping, NamedTuple
 import torch
 from torch import Tensor
 
+from geotok.groups.validation import check_features, check_int
 from geotok.groups.reps import DirectSumRep, PointRep, Representation, ScalarRep, VectorRep, WignerDRep, prepare_wigner
 
-__all__ = ["FeatureType", "FeatureParts", "FeatureBlock"]
+__all__ = ["FeatureType", "FeatureParts", "FeatureBlock", "as_feature_type"]
 
 
 class FeatureBlock(NamedTuple):
@@ -72,12 +72,7 @@ class FeatureBlock(NamedTuple):
 
 
 def _check_count(value: Any, name: str) -> int:
-    if isinstance(value, bool) or not hasattr(type(value), "__index__"):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
-    value = operator.index(value)  # numpy / torch integers become plain ints
-    if value < 0:
-        raise ValueError(f"{name} must be >= 0, got {value}")
-    return value
+    return check_int(value, name)
 
 
 def _normalize_irreps(irreps: Any) -> tuple[tuple[int, int], ...]:
@@ -88,7 +83,7 @@ def _normalize_irreps(irreps: Any) -> tuple[tuple[int, int], ...]:
             items = list(irreps)
         except TypeError:
             raise TypeError(
-                f"irreps must be a sequence of (l, multiplicity) pairs, got {type(irreps).__name__}"
+                f"irreps: expected a sequence of (l, multiplicity) pairs, got {type(irreps).__name__}"
             ) from None
     out: list[tuple[int, int]] = []
     seen: set[int] = set()
@@ -96,13 +91,13 @@ def _normalize_irreps(irreps: Any) -> tuple[tuple[int, int], ...]:
         try:
             l, m = item
         except (TypeError, ValueError):
-            raise ValueError(f"irreps[{i}] must be an (l, multiplicity) pair, got {item!r}") from None
+            raise ValueError(f"irreps[{i}]: expected an (l, multiplicity) pair, got {item!r}") from None
         l = _check_count(l, f"irreps[{i}] degree l")
         m = _check_count(m, f"irreps[{i}] multiplicity")
         if l < 1:
-            raise ValueError(f"irreps[{i}] has degree l = {l}; irreps need l >= 1 (use scalars for l = 0)")
+            raise ValueError(f"irreps[{i}]: expected a degree l >= 1 (use scalars for l = 0), got l = {l}")
         if l in seen:
-            raise ValueError(f"irreps lists degree l = {l} twice; give each degree once")
+            raise ValueError(f"irreps: expected each degree once, got degree l = {l} twice")
         seen.add(l)
         if m > 0:
             out.append((l, m))
@@ -163,7 +158,7 @@ class FeatureType:
                 match ``(-1)**l``.
         """
         if not isinstance(spec, str):
-            raise TypeError(f"spec must be a str, got {type(spec).__name__}")
+            raise TypeError(f"spec: expected a str, got {type(spec).__name__}")
         text = "".join(spec.split())
         if text == "":
             return cls()
@@ -331,15 +326,7 @@ class FeatureType:
             TypeError: ``x`` is not a floating-point tensor.
             ValueError: its last dimension is not :attr:`dim`.
         """
-        if not isinstance(x, Tensor):
-            raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-        if not x.is_floating_point():
-            raise TypeError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
-        if x.ndim == 0 or x.shape[-1] != self.dim:
-            got = tuple(x.shape)
-            raise ValueError(
-                f"{name} must have shape (..., {self.dim}) for feature type {str(self)!r}, got {got}"
-            )
+        check_features(x, name, self.dim, what=f"for feature type {str(self)!r}")
         return x
 
     def apply(self, g: Any, x: Tensor) -> Tensor:
@@ -389,7 +376,7 @@ class FeatureType:
             ValueError: a part has the wrong shape, or the batch shapes or dtypes differ.
         """
         if not isinstance(parts, FeatureParts):
-            raise TypeError(f"parts must be a FeatureParts, got {type(parts).__name__}")
+            raise TypeError(f"parts: expected a FeatureParts, got {type(parts).__name__}")
         expected: list[tuple[str, Tensor | None, tuple[int, ...]]] = [
             ("parts.scalars", parts.scalars, (self.scalars,)),
             ("parts.vectors", parts.vectors, (self.vectors, 3)),
@@ -398,7 +385,7 @@ class FeatureType:
         extra = set(parts.irreps) - {l for l, _ in self.irreps}
         if any(parts.irreps[l] is not None and parts.irreps[l].numel() > 0 for l in extra):
             raise ValueError(
-                f"parts.irreps has degrees {sorted(extra)} that feature type {str(self)!r} does not have"
+                f"parts.irreps: expected the degrees of feature type {str(self)!r}, got extra degrees {sorted(extra)}"
             )
         for l, m in self.irreps:
             expected.append((f"parts.irreps[{l}]", parts.irreps.get(l), (m, 2 * l + 1)))
@@ -408,21 +395,21 @@ class FeatureType:
             if t is None:
                 continue
             if not isinstance(t, Tensor):
-                raise TypeError(f"{name} must be a torch.Tensor, got {type(t).__name__}")
+                raise TypeError(f"{name}: expected a torch.Tensor, got {type(t).__name__}")
             if t.ndim < len(tail) or tuple(t.shape[t.ndim - len(tail):]) != tail:
-                raise ValueError(f"{name} must have shape (..., {', '.join(map(str, tail))}), got {tuple(t.shape)}")
+                raise ValueError(f"{name}: expected shape (..., {', '.join(map(str, tail))}), got {tuple(t.shape)}")
             b = tuple(t.shape[: t.ndim - len(tail)])
             if batch is None:
                 batch, ref = b, t
             elif b != batch:
-                raise ValueError(f"{name} has batch shape {b}, but earlier parts have {batch}")
+                raise ValueError(f"{name}: expected the batch shape {batch} of the earlier parts, got {b}")
             elif t.dtype != ref.dtype or t.device != ref.device:  # type: ignore[union-attr]
                 raise ValueError(
-                    f"{name} has dtype/device {t.dtype}/{t.device}, but earlier parts have "
-                    f"{ref.dtype}/{ref.device}"  # type: ignore[union-attr]
+                    f"{name}: expected the dtype/device {ref.dtype}/{ref.device} of the earlier parts, "  # type: ignore[union-attr]
+                    f"got {t.dtype}/{t.device}"
                 )
         if ref is None or batch is None:
-            raise ValueError("parts has no tensors: cannot infer the batch shape")
+            raise ValueError("parts: expected at least one tensor (to infer the batch shape), got none")
         pieces = []
         for name, t, tail in expected:
             width = 1
@@ -430,7 +417,7 @@ class FeatureType:
                 width *= d
             if t is None:
                 if width:
-                    raise ValueError(f"{name} is None but feature type {str(self)!r} needs {width} channels")
+                    raise ValueError(f"{name}: expected {width} channels for feature type {str(self)!r}, got None")
                 continue
             pieces.append(t.reshape(*batch, width))
         if not pieces:
@@ -451,14 +438,14 @@ class FeatureType:
             ValueError: ``num_heads`` is not a positive int, or a multiplicity is not divisible by it
                 (the message names the field).
         """
-        if isinstance(num_heads, bool) or not isinstance(num_heads, int) or num_heads < 1:
-            raise ValueError(f"num_heads must be a positive int, got {num_heads!r}")
+        check_int(num_heads, "num_heads", minimum=1)
         fields = [("scalars", self.scalars), ("vectors", self.vectors), ("points", self.points)]
         fields += [(f"irreps degree l={l} multiplicity", m) for l, m in self.irreps]
         for name, value in fields:
             if value % num_heads:
                 raise ValueError(
-                    f"feature type {str(self)!r}: {name} = {value} is not divisible by num_heads = {num_heads}"
+                    f"num_heads: expected a divisor of every multiplicity of feature type {str(self)!r}, got "
+                    f"{num_heads} ({name} = {value} is not divisible by num_heads = {num_heads})"
                 )
         return FeatureType(
             self.scalars // num_heads,
@@ -497,7 +484,7 @@ class FeatureType:
         """
         if not isinstance(x, Tensor) or x.ndim < 2:
             shape = tuple(x.shape) if isinstance(x, Tensor) else type(x).__name__
-            raise ValueError(f"x must have shape (..., num_heads, head_dim), got {shape}")
+            raise ValueError(f"x: expected shape (..., num_heads, head_dim), got {shape}")
         num_heads = x.shape[-2]
         head = self.per_head(num_heads)
         head.check_features(x, "x")
@@ -509,8 +496,7 @@ class FeatureType:
 
     def scaled(self, k: int) -> "FeatureType":
         """Every multiplicity multiplied by ``k >= 0`` (e.g. ``head_type.scaled(num_heads)``)."""
-        if isinstance(k, bool) or not isinstance(k, int) or k < 0:
-            raise ValueError(f"k must be a non-negative int, got {k!r}")
+        check_int(k, "k")
         return FeatureType(
             self.scalars * k, self.vectors * k, self.points * k, tuple((l, m * k) for l, m in self.irreps)
         )
@@ -531,6 +517,23 @@ class FeatureType:
             self.points + other.points,
             tuple(irreps.items()),
         )
+
+
+def as_feature_type(value: "FeatureType | str", name: str) -> FeatureType:
+    """A :class:`FeatureType` from a type or its string form (:meth:`FeatureType.parse`).
+
+    Args:
+        value: a :class:`FeatureType` or a string such as ``"8s+4v+4p"``.
+        name: the argument name used in the error message.
+
+    Raises:
+        TypeError: ``value`` is neither (the message names ``name``).
+    """
+    if isinstance(value, str):
+        return FeatureType.parse(value)
+    if not isinstance(value, FeatureType):
+        raise TypeError(f"{name}: expected a FeatureType or its string form, got {type(value).__name__}")
+    return value
 
 
 @dataclass

@@ -24,7 +24,7 @@ from torch import Tensor
 from geotok.features import FeatureParts, FeatureType
 from geotok.groups.se3 import SE3
 
-__all__ = ["GeometricTokens"]
+__all__ = ["GeometricTokens", "check_tokens"]
 
 
 def _compose(a: SE3, b: SE3) -> SE3:
@@ -379,3 +379,17 @@ class GeometricTokens:
             f"GeometricTokens(batch_shape={tuple(self.batch_shape)}, num_tokens={self.num_tokens}, "
             f"feature_type={str(self.feature_type)!r}, dtype={self.dtype}, device={self.device}, mask={mask})"
         )
+
+
+def check_tokens(tokens: object, name: str, feature_type: FeatureType) -> GeometricTokens:
+    """``tokens`` if they are :class:`GeometricTokens` of ``feature_type`` (a static check: no tensor is read).
+
+    Raises:
+        TypeError: ``tokens`` are not :class:`GeometricTokens` (the message names ``name``).
+        ValueError: their feature type is not ``feature_type``.
+    """
+    if not isinstance(tokens, GeometricTokens):
+        raise TypeError(f"{name}: expected GeometricTokens, got {type(tokens).__name__}")
+    if tokens.feature_type != feature_type:
+        raise ValueError(f"{name}: expected feature type {str(feature_type)!r}, got {str(tokens.feature_type)!r}")
+    return tokens

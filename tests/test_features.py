@@ -195,7 +195,7 @@ def test_join_errors():
     with pytest.raises(ValueError, match="batch shape"):
         ft.join(bad)
     bad = FeatureParts(parts.scalars, parts.vectors, parts.points, {})
-    with pytest.raises(ValueError, match=r"parts.irreps\[2\] is None"):
+    with pytest.raises(ValueError, match=r"parts.irreps\[2\]: expected 5 channels .*got None"):
         ft.join(bad)
     bad = FeatureParts(parts.scalars, parts.vectors, parts.points, {**parts.irreps, 3: torch.zeros(4, 1, 7)})
     with pytest.raises(ValueError, match="degrees"):
@@ -207,15 +207,15 @@ def test_join_errors():
 
 def test_check_features_errors():
     ft = FeatureType.parse("2s+1v")
-    with pytest.raises(ValueError, match=r"feats must have shape \(\.\.\., 5\)"):
+    with pytest.raises(ValueError, match=r"feats: expected shape \(\.\.\., 5\)"):
         ft.check_features(torch.zeros(3, 4), "feats")
-    with pytest.raises(TypeError, match="feats must be a floating-point"):
+    with pytest.raises(TypeError, match="feats: expected a floating-point"):
         ft.check_features(torch.zeros(3, 5, dtype=torch.long), "feats")
-    with pytest.raises(TypeError, match="feats must be a torch.Tensor"):
+    with pytest.raises(TypeError, match="feats: expected a torch.Tensor"):
         ft.check_features([0.0] * 5, "feats")
-    with pytest.raises(ValueError, match="x must have shape"):
+    with pytest.raises(ValueError, match="x: expected shape"):
         ft.split(torch.zeros(6))
-    with pytest.raises(ValueError, match="x must have shape"):
+    with pytest.raises(ValueError, match="x: expected shape"):
         ft.apply(SE3.identity(), torch.zeros(6))
 
 
@@ -240,7 +240,7 @@ def test_per_head_errors():
         FeatureType.parse("3s+8x2e").per_head(3)
     with pytest.raises(ValueError, match="num_heads"):
         ft.per_head(0)
-    with pytest.raises(ValueError, match="k must be"):
+    with pytest.raises(ValueError, match="k: expected a non-negative int"):
         ft.scaled(-1)
     assert FeatureType.parse("64s+64v+64p+8x2e").per_head(8) == FeatureType.parse("8s+8v+8p+1x2e")
 
@@ -353,11 +353,11 @@ def test_split_heads_errors():
     ft = FeatureType.parse("4s+2v")
     with pytest.raises(ValueError, match="vectors = 2 is not divisible by num_heads = 4"):
         ft.split_heads(torch.zeros(10), 4)
-    with pytest.raises(ValueError, match="x must have shape"):
+    with pytest.raises(ValueError, match="x: expected shape"):
         ft.split_heads(torch.zeros(9), 2)
     with pytest.raises(ValueError, match=r"num_heads, head_dim"):
         ft.merge_heads(torch.zeros(10))
-    with pytest.raises(ValueError, match=r"x must have shape \(\.\.\., 5\)"):
+    with pytest.raises(ValueError, match=r"x: expected shape \(\.\.\., 5\)"):
         ft.merge_heads(torch.zeros(2, 4))
     assert FeatureType().split_heads(torch.zeros(3, 0), 2).shape == (3, 2, 0)
     assert FeatureType().merge_heads(torch.zeros(3, 2, 0)).shape == (3, 0)

@@ -305,7 +305,7 @@ def test_bad_inputs():
     with pytest.raises(ValueError, match="cannot parse"):
         GeometricTokens(z, P, "8 scalars")
     # from_global names its own arguments
-    with pytest.raises(ValueError, match="global_features must have shape"):
+    with pytest.raises(ValueError, match="global_features: expected shape"):
         GeometricTokens.from_global(torch.randn(2, 3, 5), P, ft)
     with pytest.raises(ValueError, match="poses must have shape"):
         GeometricTokens.from_global(z, SE3.random((3,)), ft)

@@ -64,6 +64,7 @@ import torch
 from torch import Tensor
 
 from geotok.groups.block_actions import act_rows
+from geotok.groups.validation import check_features, check_int, check_se3, check_shape, check_tensor
 
 if TYPE_CHECKING:  # pragma: no cover
     from geotok.groups.se3 import SE3
@@ -98,21 +99,11 @@ def _se3_class() -> type:
     return SE3
 
 
-def _require_se3(g: Any, name: str = "g") -> "SE3":
-    cls = _se3_class()
-    if not isinstance(g, cls):
-        raise TypeError(f"{name} must be a geotok.groups.SE3, got {type(g).__name__}")
-    return g
+_require_se3 = check_se3
 
 
 def _check_features(x: Any, dim: int, name: str = "x") -> Tensor:
-    if not isinstance(x, Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
-    if not x.is_floating_point():
-        raise TypeError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
-    if x.ndim == 0 or x.shape[-1] != dim:
-        raise ValueError(f"{name} must have shape (..., {dim}), got {tuple(x.shape)}")
-    return x
+    return check_features(x, name, dim)
 
 
 def _group_batch_shape(g: Any, name: str = "g") -> tuple[int, ...]:
@@ -121,7 +112,7 @@ def _group_batch_shape(g: Any, name: str = "g") -> tuple[int, ...]:
     cls = _se3_class()
     if isinstance(g, cls):
         return tuple(g.shape)
-    raise TypeError(f"{name} must be a geotok.groups.SE3 or an angle tensor, got {type(g).__name__}")
+    raise TypeError(f"{name}: expected a geotok.groups.SE3 or an angle tensor, got {type(g).__name__}")
 
 
 def _broadcast_shapes(a: tuple[int, ...], b: tuple[int, ...]) -> tuple[int, ...] | None:
@@ -146,8 +137,8 @@ def _broadcast_batch(g_shape: Sequence[int], x: Tensor, name: str = "x") -> tupl
     out = _broadcast_shapes(tuple(g_shape), tuple(x.shape[:-1]))
     if out is None:
         raise ValueError(
-            f"the batch shape of g {tuple(g_shape)} does not broadcast with the batch shape of {name} "
-            f"{tuple(x.shape[:-1])} (shape {tuple(x.shape)}); unsqueeze g to act on extra axes"
+            f"{name}: expected a batch shape that broadcasts with g's {tuple(g_shape)}, got "
+            f"{tuple(x.shape[:-1])} (shape {tuple(x.shape)}; it does not broadcast); unsqueeze g to act on extra axes"
         )
     return out
 
@@ -206,8 +197,7 @@ def prepare_wigner(max_l: int) -> None:
     types compile with :func:`torch.compile` without graph breaks (the constants come from e3nn's
     Clebsch-Gordan coefficients, which dynamo cannot trace). Calling it again is free.
     """
-    if isinstance(max_l, bool) or not isinstance(max_l, int) or max_l < 0:
-        raise ValueError(f"max_l: expected a non-negative int, got {max_l!r}")
+    check_int(max_l, "max_l")
     for l in range(2, max_l + 1):
         if l not in _CG_F64:
             from e3nn import o3  # imported lazily: e3nn is slow to import
@@ -268,14 +258,10 @@ def wigner_d(l: int, rotation: Tensor) -> Tensor:
     Returns:
         Tensor of shape ``(..., 2l+1, 2l+1)``, same dtype and device as ``rotation``.
     """
-    if not isinstance(l, int) or isinstance(l, bool) or l < 0:
-        raise ValueError(f"l must be a non-negative int, got {l!r}")
-    if not isinstance(rotation, Tensor):
-        raise TypeError(f"rotation must be a torch.Tensor, got {type(rotation).__name__}")
-    if rotation.ndim < 2 or rotation.shape[-2:] != (3, 3):
-        raise ValueError(f"rotation must have shape (..., 3, 3), got {tuple(rotation.shape)}")
-    if not rotation.is_floating_point():
-        raise TypeError(f"rotation must be a floating-point tensor, got dtype {rotation.dtype}")
+    l = check_int(l, "l")
+    check_tensor(rotation, "rotation", floating=False)
+    check_shape(rotation, "rotation", (3, 3))
+    check_tensor(rotation, "rotation")
     if l == 0:
         return torch.ones(*rotation.shape[:-2], 1, 1, dtype=rotation.dtype, device=rotation.device)
     batch = rotation.shape[:-2]
@@ -392,9 +378,7 @@ def _affine_dtype(g: GroupElement) -> tuple[torch.dtype, torch.device]:
 
 
 def _check_multiplicity(n: Any, name: str = "n") -> int:
-    if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-        raise ValueError(f"{name} must be a non-negative int, got {n!r}")
-    return n
+    return check_int(n, name)
 
 
 def _repeat_blocks(M: Tensor, n: int) -> Tensor:
@@ -506,8 +490,7 @@ class WignerDRep(Representation):
     n: int = 1
 
     def __post_init__(self) -> None:
-        if isinstance(self.l, bool) or not isinstance(self.l, int) or self.l < 0:
-            raise ValueError(f"l must be a non-negative int, got {self.l!r}")
+        check_int(self.l, "l")
         _check_multiplicity(self.n)
 
     @property
@@ -534,7 +517,7 @@ def _as_angle(theta: Any) -> Tensor:
     if isinstance(theta, (int, float)) and not isinstance(theta, bool):
         return torch.tensor(float(theta), dtype=torch.float64)
     if not isinstance(theta, Tensor):
-        raise TypeError(f"g must be an angle tensor (or a number) for SO2Rep, got {type(theta).__name__}")
+        raise TypeError(f"g: expected an angle tensor (or a number) for SO2Rep, got {type(theta).__name__}")
     return theta
 
 
@@ -563,17 +546,17 @@ class SO2Rep(Representation):
     def __init__(self, frequencies: Sequence[float] | Tensor) -> None:
         if isinstance(frequencies, Tensor):
             if frequencies.ndim != 1:
-                raise ValueError(f"frequencies must be one-dimensional, got shape {tuple(frequencies.shape)}")
+                raise ValueError(f"frequencies: expected a one-dimensional tensor, got shape {tuple(frequencies.shape)}")
             freqs = tuple(float(f) for f in frequencies.detach().cpu().tolist())
         else:
             try:
                 freqs = tuple(float(f) for f in frequencies)
             except TypeError:
                 raise TypeError(
-                    f"frequencies must be a sequence of numbers, got {type(frequencies).__name__}"
+                    f"frequencies: expected a sequence of numbers, got {type(frequencies).__name__}"
                 ) from None
         if not all(math.isfinite(f) for f in freqs):
-            raise ValueError(f"frequencies must be finite, got {freqs}")
+            raise ValueError(f"frequencies: expected finite numbers, got {freqs}")
         object.__setattr__(self, "frequencies", freqs)
 
     @property
@@ -623,17 +606,17 @@ class DirectSumRep(Representation):
         try:
             items = list(reps)
         except TypeError:
-            raise TypeError(f"reps must be a sequence of Representation, got {type(reps).__name__}") from None
+            raise TypeError(f"reps: expected a sequence of Representation, got {type(reps).__name__}") from None
         for i, r in enumerate(items):
             if isinstance(r, DirectSumRep):
                 flat.extend(r.reps)
             elif isinstance(r, Representation):
                 flat.append(r)
             else:
-                raise TypeError(f"reps[{i}] must be a Representation, got {type(r).__name__}")
+                raise TypeError(f"reps[{i}]: expected a Representation, got {type(r).__name__}")
         groups = {r.group for r in flat if r.group is not None}
         if len(groups) > 1:
-            raise ValueError(f"reps act on different groups {sorted(groups)}; a direct sum needs one group")
+            raise ValueError(f"reps: expected representations of one group, got different groups {sorted(groups)}")
         object.__setattr__(self, "reps", tuple(flat))
         slices, start = [], 0
         for r in flat:

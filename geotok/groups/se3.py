@@ -212,7 +212,7 @@ class SE3:
             err = (bottom - want).abs().amax() if bottom.numel() else torch.zeros(())
             tol = rotation_tolerance(matrix.dtype)
             if not bool(err <= tol):
-                raise ValueError(f"matrix must have bottom row (0, 0, 0, 1); max deviation {float(err):.3g}")
+                raise ValueError(f"matrix: expected bottom row (0, 0, 0, 1), got a max deviation of {float(err):.3g}")
         return cls(matrix[..., :3, :3], matrix[..., :3, 3], validate=validate)
 
     def as_matrix(self) -> Tensor:
@@ -310,7 +310,7 @@ class SE3:
     def compose(self, other: SE3) -> SE3:
         """``self @ other``: apply ``other`` first, then ``self``. Batch shapes broadcast."""
         if not isinstance(other, SE3):
-            raise TypeError(f"other must be an SE3, got {type(other).__name__}")
+            raise TypeError(f"other: expected an SE3, got {type(other).__name__}")
         if other.dtype != self.dtype:
             raise TypeError(f"cannot compose SE3 of dtype {self.dtype} with SE3 of dtype {other.dtype}")
         try:
@@ -344,14 +344,14 @@ class SE3:
     def relative_to(self, other: SE3) -> SE3:
         """``other.inverse() @ self``: this pose expressed in the frame of ``other``."""
         if not isinstance(other, SE3):
-            raise TypeError(f"other must be an SE3, got {type(other).__name__}")
+            raise TypeError(f"other: expected an SE3, got {type(other).__name__}")
         return other.inverse() @ self
 
     def _check_vectors(self, x: Tensor, name: str) -> None:
         check_tensor(x, name)
         check_shape(x, name, (3,))
         if x.dtype != self.dtype:
-            raise TypeError(f"{name} must have the SE3's dtype {self.dtype}, got {x.dtype}")
+            raise TypeError(f"{name}: expected the SE3's dtype {self.dtype}, got {x.dtype}")
         try:
             torch.broadcast_shapes(self.shape, x.shape[:-1])
         except RuntimeError:
@@ -403,7 +403,7 @@ class SE3:
             t: a float or a tensor broadcastable to the batch shape.
         """
         if not isinstance(other, SE3):
-            raise TypeError(f"other must be an SE3, got {type(other).__name__}")
+            raise TypeError(f"other: expected an SE3, got {type(other).__name__}")
         R = so3.slerp(self.rotation, other.rotation, t)
         tt = torch.as_tensor(t, dtype=self.dtype, device=self.device).unsqueeze(-1)
         trans = self.translation + tt * (other.translation - self.translation)
@@ -535,7 +535,7 @@ class SE3:
             raise ValueError(f"SE3.{fn} expects a non-empty list of SE3, got {type(poses).__name__}")
         for i, p in enumerate(poses):
             if not isinstance(p, SE3):
-                raise TypeError(f"SE3.{fn}: element {i} must be an SE3, got {type(p).__name__}")
+                raise TypeError(f"SE3.{fn}: expected an SE3 as element {i}, got {type(p).__name__}")
 
     @staticmethod
     def stack(poses: Sequence[SE3], dim: int = 0) -> SE3:
@@ -569,7 +569,7 @@ class SE3:
         R = self.rotation.to(*args, **kwargs)
         t = self.translation.to(*args, **kwargs)
         if not R.is_floating_point():
-            raise TypeError(f"SE3.to: dtype must be floating point, got {R.dtype}")
+            raise TypeError(f"SE3.to: expected a floating-point dtype, got {R.dtype}")
         return SE3.unchecked(R, t)
 
     def double(self) -> SE3:

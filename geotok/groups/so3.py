@@ -555,13 +555,13 @@ def matrix_to_rot6d(R: Tensor) -> Tensor:
 
 def _parse_euler_seq(seq: str) -> tuple[list[int], bool]:
     if not isinstance(seq, str):
-        raise TypeError(f"seq must be a str such as 'xyz' or 'ZYX', got {type(seq).__name__}")
+        raise TypeError(f"seq: expected a str such as 'xyz' or 'ZYX', got {type(seq).__name__}")
     if len(seq) != 3 or not (set(seq) <= set("xyz") or set(seq) <= set("XYZ")):
         raise ValueError(
-            f"seq must be 3 axes from 'xyz' (extrinsic) or from 'XYZ' (intrinsic), not mixed, got {seq!r}"
+            f"seq: expected 3 axes from 'xyz' (extrinsic) or from 'XYZ' (intrinsic), not mixed, got {seq!r}"
         )
     if seq[0] == seq[1] or seq[1] == seq[2]:
-        raise ValueError(f"seq must not repeat an axis consecutively, got {seq!r}")
+        raise ValueError(f"seq: expected no axis twice in a row, got {seq!r}")
     return ["xyz".index(c) for c in seq.lower()], seq.isupper()
 
 

@@ -1,9 +1,10 @@
-"""Shared argument checks for geotok.
+"""Shared argument checks for geotok: the one validation module, with one message style.
 
 Every check raises :class:`ValueError` (or :class:`TypeError` for an argument of the wrong
-type) whose message names the argument and says what was expected, e.g.::
+type) whose message names the argument, says what was expected and what came, in the form
+``name: expected ..., got ...``, e.g.::
 
-    ValueError: rotation must have shape (..., 3, 3), got (4, 3)
+    ValueError: rotation: expected shape (..., 3, 3), got (4, 3)
 
 The checks are meant for public entry points (constructors, conversions from user data).
 They read tensor values (``bool(...)`` on a reduction), so they synchronise with the device
@@ -17,10 +18,15 @@ call) when compiling a whole pipeline.
 
 from __future__ import annotations
 
+import operator
 from collections.abc import Sequence
+from typing import TYPE_CHECKING
 
 import torch
 from torch import Tensor
+
+if TYPE_CHECKING:  # pragma: no cover
+    from geotok.groups.se3 import SE3
 
 __all__ = [
     "values_checked",
@@ -34,6 +40,10 @@ __all__ = [
     "quaternion_tolerance",
     "format_shape",
     "det3",
+    "check_int",
+    "check_probability",
+    "check_features",
+    "check_se3",
 ]
 
 
@@ -76,9 +86,9 @@ def check_tensor(x: object, name: str, *, floating: bool = True) -> Tensor:
         TypeError: if ``x`` is not a tensor or not floating point.
     """
     if not isinstance(x, Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
     if floating and not x.is_floating_point():
-        raise TypeError(f"{name} must be a floating-point tensor, got dtype {x.dtype}")
+        raise TypeError(f"{name}: expected a floating-point tensor, got dtype {x.dtype}")
     return x
 
 
@@ -99,7 +109,7 @@ def check_shape(x: Tensor, name: str, trailing_shape: Sequence[int | None], *, m
         ValueError: if the trailing dimensions do not match.
     """
     if not isinstance(x, Tensor):
-        raise TypeError(f"{name} must be a torch.Tensor, got {type(x).__name__}")
+        raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
     trailing = tuple(trailing_shape)
     n = len(trailing)
     ok = x.ndim >= n + min_batch_dims and all(
@@ -109,7 +119,7 @@ def check_shape(x: Tensor, name: str, trailing_shape: Sequence[int | None], *, m
         expected = format_shape(trailing, leading=True)
         if min_batch_dims:
             expected += f" with at least {min_batch_dims} leading dimension(s)"
-        raise ValueError(f"{name} must have shape {expected}, got {tuple(x.shape)}")
+        raise ValueError(f"{name}: expected shape {expected}, got {tuple(x.shape)}")
     return x
 
 
@@ -130,7 +140,10 @@ def check_finite(x: Tensor, name: str) -> Tensor:
         finite = torch.isfinite(x.detach())
         if not bool(finite.all()):
             n_bad = int((~finite).sum())
-            raise ValueError(f"{name} must be finite, got {n_bad} NaN or infinite value(s) in a tensor of shape {tuple(x.shape)}")
+            raise ValueError(
+                f"{name}: expected finite values, got {n_bad} NaN or infinite value(s) in a tensor of shape "
+                f"{tuple(x.shape)}"
+            )
     return x
 
 
@@ -196,13 +209,13 @@ def check_rotation_matrix(R: Tensor, name: str, atol: float | None = None) -> Te
     err = (Rd.transpose(-1, -2) @ Rd - eye).abs().amax()
     if not bool(err <= tol):
         raise ValueError(
-            f"{name} must be rotation matrices (orthonormal, det +1) of shape (..., 3, 3); "
-            f"max |R^T R - I| = {float(err):.3g} exceeds the tolerance {tol:.3g}"
+            f"{name}: expected rotation matrices (orthonormal, det +1) of shape (..., 3, 3), got "
+            f"max |R^T R - I| = {float(err):.3g} above the tolerance {tol:.3g}"
         )
     det = det3(Rd.to(torch.float64) if Rd.dtype in (torch.float16, torch.bfloat16) else Rd)
     if not bool((det > 0).all()):
         raise ValueError(
-            f"{name} must be rotation matrices with det +1; got {int((det <= 0).sum())} reflection(s) (det -1)"
+            f"{name}: expected rotation matrices with det +1, got {int((det <= 0).sum())} reflection(s) (det -1)"
         )
     return R
 
@@ -233,8 +246,8 @@ def check_unit_quaternion(q: Tensor, name: str, atol: float | None = None) -> Te
     err = (torch.linalg.vector_norm(q.detach(), dim=-1) - 1).abs().amax()
     if not bool(err <= tol):
         raise ValueError(
-            f"{name} must be unit quaternions of shape (..., 4); max | |q| - 1 | = {float(err):.3g} "
-            f"exceeds the tolerance {tol:.3g}"
+            f"{name}: expected unit quaternions of shape (..., 4), got max | |q| - 1 | = {float(err):.3g} "
+            f"above the tolerance {tol:.3g}"
         )
     return q
 
@@ -247,6 +260,73 @@ def check_same_dtype_device(a: Tensor, a_name: str, b: Tensor, b_name: str) -> N
         ValueError: if the devices differ.
     """
     if a.dtype != b.dtype:
-        raise TypeError(f"{a_name} and {b_name} must have the same dtype, got {a.dtype} and {b.dtype}")
+        raise TypeError(f"{a_name}, {b_name}: expected the same dtype, got {a.dtype} and {b.dtype}")
     if a.device != b.device:
-        raise ValueError(f"{a_name} and {b_name} must be on the same device, got {a.device} and {b.device}")
+        raise ValueError(f"{a_name}, {b_name}: expected the same device, got {a.device} and {b.device}")
+
+
+def check_int(value: object, name: str, *, minimum: int = 0) -> int:
+    """Check that ``value`` is an integer ``>= minimum`` and return it as a plain ``int``.
+
+    numpy and torch integers are accepted (anything with ``__index__``); ``bool`` is not.
+
+    Raises:
+        TypeError: ``value`` is not an integer.
+        ValueError: ``value < minimum``.
+    """
+    if isinstance(value, bool) or not hasattr(type(value), "__index__"):
+        raise TypeError(f"{name}: expected an int, got {type(value).__name__} {value!r}")
+    value = operator.index(value)  # type: ignore[call-overload]
+    if value < minimum:
+        what = {0: "a non-negative int", 1: "a positive int"}.get(minimum, f"an int >= {minimum}")
+        raise ValueError(f"{name}: expected {what}, got {value}")
+    return value
+
+
+def check_probability(p: object, name: str) -> float:
+    """Check that ``p`` is a number in ``[0, 1)`` (a dropout probability) and return it as a float.
+
+    Raises:
+        ValueError: ``p`` is not a number in ``[0, 1)``.
+    """
+    try:
+        value = float(p)  # type: ignore[arg-type]
+    except (TypeError, ValueError):
+        raise ValueError(f"{name}: expected a probability in [0, 1), got {p!r}") from None
+    if not 0.0 <= value < 1.0:
+        raise ValueError(f"{name}: expected a probability in [0, 1), got {p}")
+    return value
+
+
+def check_features(x: object, name: str, dim: int, *, what: str = "") -> Tensor:
+    """Check that ``x`` is a floating-point tensor of shape ``(..., dim)`` and return it.
+
+    Args:
+        x: the candidate feature tensor.
+        name: the argument name used in the error message.
+        dim: the expected last dimension.
+        what: optional words after the expected shape (e.g. ``"for feature type '2s+1v'"``).
+
+    Raises:
+        TypeError: ``x`` is not a floating-point tensor.
+        ValueError: its last dimension is not ``dim``.
+    """
+    check_tensor(x, name)
+    assert isinstance(x, Tensor)
+    if x.ndim == 0 or x.shape[-1] != dim:
+        suffix = f" {what}" if what else ""
+        raise ValueError(f"{name}: expected shape (..., {dim}){suffix}, got {tuple(x.shape)}")
+    return x
+
+
+def check_se3(g: object, name: str = "g") -> "SE3":
+    """Check that ``g`` is a :class:`~geotok.groups.se3.SE3` and return it.
+
+    Raises:
+        TypeError: it is not.
+    """
+    from geotok.groups.se3 import SE3  # imported here: se3 imports this module
+
+    if not isinstance(g, SE3):
+        raise TypeError(f"{name}: expected a geotok.groups.SE3, got {type(g).__name__}")
+    return g

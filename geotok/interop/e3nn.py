@@ -28,7 +28,7 @@ from typing import Any
 import torch
 from torch import Tensor, nn
 
-from geotok.features import FeatureType
+from geotok.features import FeatureType, as_feature_type
 from geotok.interop import require
 from geotok.interop.world import WorldFrame, from_world, to_world
 from geotok.tokens import GeometricTokens
@@ -40,21 +40,13 @@ def _o3() -> Any:
     return require("e3nn", "geotok.interop.e3nn").o3
 
 
-def _as_feature_type(ft: Any, name: str) -> FeatureType:
-    if isinstance(ft, str):
-        return FeatureType.parse(ft)
-    if not isinstance(ft, FeatureType):
-        raise TypeError(f"{name}: expected a FeatureType or its string form, got {type(ft).__name__}")
-    return ft
-
-
 def irreps_from_feature_type(feature_type: FeatureType | str) -> Any:
     """The ``e3nn.o3.Irreps`` of the world-frame tensor of a feature type (see the module table).
 
     The order is geotok's layout, so a world-frame tensor needs no permutation:
     ``irreps_from_feature_type("4s+2v+1p+1x2e") == Irreps("4x0e+2x1o+1x1o+1x2e")``.
     """
-    ft = _as_feature_type(feature_type, "feature_type")
+    ft = as_feature_type(feature_type, "feature_type")
     o3 = _o3()
     terms = [(ft.scalars, (0, 1)), (ft.vectors, (1, -1)), (ft.points, (1, -1))]
     terms += [(m, (l, (-1) ** l)) for l, m in ft.irreps]
@@ -145,8 +137,8 @@ class E3nnTokenLayer(nn.Module):
     ) -> None:
         super().__init__()
         self.module = module
-        self.input_type = _as_feature_type(input_type, "input_type")
-        self.output_type = _as_feature_type(output_type, "output_type")
+        self.input_type = as_feature_type(input_type, "input_type")
+        self.output_type = as_feature_type(output_type, "output_type")
         self.pass_positions = bool(pass_positions)
         o3 = _o3()
         for attr, ft in (("irreps_in", self.input_type), ("irreps_out", self.output_type)):

@@ -28,7 +28,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
-from geotok.features import FeatureType
+from geotok.features import FeatureType, as_feature_type
 from geotok.groups.reps import wigner_d
 from geotok.groups.se3 import SE3
 from geotok.interop import require
@@ -59,14 +59,6 @@ def so3_gspace(maxfreq: int = 2) -> Any:
     return gspaces.no_base_space(group.so3_group(maxfreq))
 
 
-def _as_feature_type(ft: Any, name: str) -> FeatureType:
-    if isinstance(ft, str):
-        return FeatureType.parse(ft)
-    if not isinstance(ft, FeatureType):
-        raise TypeError(f"{name}: expected a FeatureType or its string form, got {type(ft).__name__}")
-    return ft
-
-
 def _degrees(ft: FeatureType) -> list[int]:
     """The irrep degree of every field of ``ft`` in layout order."""
     return [0] * ft.scalars + [1] * (ft.vectors + ft.points) + [l for l, m in ft.irreps for _ in range(m)]
@@ -80,7 +72,7 @@ def field_type_from_feature_type(feature_type: FeatureType | str, gspace: Any = 
         gspace: an escnn ``no_base_space`` gspace of SO(3); default :func:`so3_gspace` with
             ``maxfreq`` the type's largest degree (at least 2).
     """
-    ft = _as_feature_type(feature_type, "feature_type")
+    ft = as_feature_type(feature_type, "feature_type")
     esc = _escnn()
     degrees = _degrees(ft)
     if gspace is None:
@@ -207,7 +199,7 @@ def tokens_from_escnn(tensor: Any, frame: WorldFrame, feature_type: FeatureType 
         ValueError: the tensor's field type is not that of ``feature_type``, or ``M`` is not the
             frame's number of tokens.
     """
-    ft = _as_feature_type(feature_type, "feature_type")
+    ft = as_feature_type(feature_type, "feature_type")
     esc = _escnn()
     if not isinstance(tensor, esc.nn.GeometricTensor):
         raise TypeError(f"tensor: expected an escnn GeometricTensor, got {type(tensor).__name__}")

@@ -7,29 +7,13 @@ import math
 import torch
 from torch import Tensor, nn
 
-from geotok.features import FeatureType
+from geotok.features import FeatureType, as_feature_type
+from geotok.groups.validation import check_int, check_probability
 from geotok.nn import functional as GF
-from geotok.tokens import GeometricTokens
+from geotok.nn.declared import DeclaredTypes
+from geotok.tokens import GeometricTokens, check_tokens
 
-__all__ = ["GTAttention", "GTAKeyCache", "as_feature_type"]
-
-
-def as_feature_type(value: FeatureType | str, name: str) -> FeatureType:
-    """A :class:`FeatureType` from a type or its string form; ``TypeError`` naming ``name`` otherwise."""
-    if isinstance(value, str):
-        return FeatureType.parse(value)
-    if not isinstance(value, FeatureType):
-        raise TypeError(f"{name}: expected a FeatureType or its string form, got {type(value).__name__}")
-    return value
-
-
-def check_tokens(tokens: object, name: str, feature_type: FeatureType) -> GeometricTokens:
-    """Raise ``TypeError``/``ValueError`` naming ``name`` unless ``tokens`` are tokens of ``feature_type``."""
-    if not isinstance(tokens, GeometricTokens):
-        raise TypeError(f"{name}: expected GeometricTokens, got {type(tokens).__name__}")
-    if tokens.feature_type != feature_type:
-        raise ValueError(f"{name}: expected feature type {str(feature_type)!r}, got {str(tokens.feature_type)!r}")
-    return tokens
+__all__ = ["GTAttention", "GTAKeyCache"]
 
 
 class GTAKeyCache:
@@ -105,7 +89,7 @@ def _check_keys_match(queries: GeometricTokens, keys: "GeometricTokens | GTAKeyC
         raise ValueError(f"causal: expected as many queries as keys, got {queries.num_tokens} and {keys.num_tokens}")
 
 
-class GTAttention(nn.Module):
+class GTAttention(DeclaredTypes, nn.Module):
     r"""Multi-head Geometric Transform Attention (GTA) between geometric tokens.
 
     Queries come from a linear map of the query tokens' canonical features, keys and values from
@@ -126,8 +110,10 @@ class GTAttention(nn.Module):
     RAVEN paper found more stable): invariant under rotations about the world origin but **not**
     under translations.
 
-    The computation is one call of :func:`torch.nn.functional.scaled_dot_product_attention` (see
-    :func:`geotok.nn.functional.gta_attention`), so fused kernels apply.
+    It runs :func:`geotok.nn.functional.gta_multi_head_attention`: the projections, the moves to
+    the world and the folding of the distance term are fused around one call of
+    :func:`torch.nn.functional.scaled_dot_product_attention`, so fused kernels apply. The tests
+    check it against the unfused reference :func:`geotok.testing.reference_attention.gta_attention`.
 
     Args:
         query_type: feature type of the query tokens.
@@ -146,6 +132,9 @@ class GTAttention(nn.Module):
         with the same batch shape; output features ``(..., Nq, output_type.dim)``.
     """
 
+    input_type_attributes = ("query_type", "key_type")
+    output_type_attribute = "output_type"
+
     def __init__(
         self,
         query_type: FeatureType | str,
@@ -163,9 +152,7 @@ class GTAttention(nn.Module):
         super().__init__()
         self.query_type = as_feature_type(query_type, "query_type")
         self.key_type = self.query_type if key_type is None else as_feature_type(key_type, "key_type")
-        if isinstance(num_heads, bool) or not isinstance(num_heads, int) or num_heads < 1:
-            raise ValueError(f"num_heads: expected a positive int, got {num_heads!r}")
-        self.num_heads = num_heads
+        self.num_heads = num_heads = check_int(num_heads, "num_heads", minimum=1)
         if head_type is None:
             self.head_type = self.query_type.per_head(num_heads)
         else:
@@ -179,9 +166,7 @@ class GTAttention(nn.Module):
         distance_scale = float(distance_scale)
         if not (distance_scale > 0 and math.isfinite(distance_scale)):
             raise ValueError(f"distance_scale: expected a positive finite number, got {distance_scale}")
-        if not 0.0 <= float(dropout) < 1.0:
-            raise ValueError(f"dropout: expected a probability in [0, 1), got {dropout}")
-        self.dropout = float(dropout)
+        self.dropout = check_probability(dropout, "dropout")
 
         inner = num_heads * self.head_type.dim
         self.q_proj = nn.Linear(self.query_type.dim, inner, bias=bias)
@@ -198,16 +183,6 @@ class GTAttention(nn.Module):
     def distance_scale(self) -> Tensor:
         """``gamma`` per head, shape ``(num_heads,)``."""
         return self.log_distance_scale.exp()
-
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input types: queries, keys (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.query_type, self.key_type)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type: the output tokens' features."""
-        return self.output_type
 
     def extra_repr(self) -> str:
         return (
@@ -280,7 +255,6 @@ class GTAttention(nn.Module):
             queries and of queries that see no valid key are zero.
         """
         check_tokens(queries, "queries", self.query_type)
-        GF.check_causal_block(causal_block)
         if isinstance(keys, GTAKeyCache):
             return self._forward_cached(queries, keys, causal, causal_block)
         if keys is None:

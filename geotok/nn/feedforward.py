@@ -6,9 +6,10 @@ from typing import Callable
 
 from torch import Tensor, nn
 
-from geotok.features import FeatureType
-from geotok.nn.attention import as_feature_type, check_tokens
-from geotok.tokens import GeometricTokens
+from geotok.features import FeatureType, as_feature_type
+from geotok.groups.validation import check_int, check_probability
+from geotok.nn.declared import DeclaredTypes
+from geotok.tokens import GeometricTokens, check_tokens
 
 __all__ = ["GeometricFeedForward", "make_activation"]
 
@@ -27,7 +28,7 @@ def make_activation(name: str) -> nn.Module:
     return _ACTIVATIONS[name]()
 
 
-class GeometricFeedForward(nn.Module):
+class GeometricFeedForward(DeclaredTypes, nn.Module):
     """Two-layer MLP applied to every token's canonical features; poses and mask are unchanged.
 
     The features are expressed in each token's own frame and are invariant under the global
@@ -47,6 +48,9 @@ class GeometricFeedForward(nn.Module):
         tokens with features ``(..., N, C_out)``; a plain tensor ``(..., C_in)`` gives ``(..., C_out)``.
     """
 
+    input_type_attributes = ("feature_type",)
+    output_type_attribute = "output_type"
+
     def __init__(
         self,
         feature_type: FeatureType | str,
@@ -62,27 +66,14 @@ class GeometricFeedForward(nn.Module):
         self.output_type = self.feature_type if output_type is None else as_feature_type(output_type, "output_type")
         if hidden_dim is None:
             hidden_dim = 4 * self.feature_type.dim
-        if isinstance(hidden_dim, bool) or not isinstance(hidden_dim, int) or hidden_dim < 1:
-            raise ValueError(f"hidden_dim: expected a positive int, got {hidden_dim!r}")
-        if not 0.0 <= float(dropout) < 1.0:
-            raise ValueError(f"dropout: expected a probability in [0, 1), got {dropout}")
-        self.hidden_dim = hidden_dim
+        self.hidden_dim = hidden_dim = check_int(hidden_dim, "hidden_dim", minimum=1)
+        check_probability(dropout, "dropout")
         self.net = nn.Sequential(
             nn.Linear(self.feature_type.dim, hidden_dim, bias=bias),
             make_activation(activation),
             nn.Dropout(dropout),
             nn.Linear(hidden_dim, self.output_type.dim, bias=bias),
         )
-
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.feature_type,)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type."""
-        return self.output_type
 
     def forward(self, x: GeometricTokens | Tensor) -> GeometricTokens | Tensor:
         """Apply the MLP to the canonical features (tokens in, tokens out; tensor in, tensor out)."""

@@ -25,7 +25,9 @@ but not translation-invariant). The distance term is folded into one extra query
 ``[2 gamma P_i, -gamma] . [P_j, sum_c |P_j,c|^2]`` (the ``|P_i|^2`` term is constant over ``j`` and
 cancels in the softmax), every width is padded to a common multiple of 8 and
 :func:`torch.nn.functional.scaled_dot_product_attention` is called once: no ``N x N`` score matrix
-is built here.
+is built here. :func:`gta_multi_head_attention` does this from token features to output features
+in one pass (what :class:`geotok.nn.GTAttention` runs); the plain per-head version it is tested
+against is :func:`geotok.testing.reference_attention.gta_attention`.
 """
 
 from __future__ import annotations
@@ -44,17 +46,11 @@ from geotok.groups.reps import wigner_d
 
 __all__ = [
     "HeadTypeLike",
-    "to_global",
-    "to_local",
-    "fold_query",
-    "fold_key",
-    "pad_last",
     "folded_width",
     "masked_mean_translation",
     "causal_visibility",
     "visible_rows",
     "attention_mask",
-    "gta_attention",
     "gta_multi_head_attention",
     "gta_fold_keys",
     "FoldedKeys",
@@ -84,148 +80,12 @@ def _irreps_wigner(rotation: Tensor, head_type: HeadTypeLike) -> dict[int, Tenso
 
 
 # ----------------------------------------------------------------------------------------------
-# moving per-head features between local and global frames
-# ----------------------------------------------------------------------------------------------
-
-
-def _check_frames(x: Tensor, rotation: Tensor, translation: Tensor, head_type: HeadTypeLike, name: str) -> None:
-    if x.dim() < 3:
-        raise ValueError(f"{name}: expected a per-head tensor (..., N, heads, head_dim), got shape {tuple(x.shape)}")
-    if x.shape[-1] != head_type.dim:
-        raise ValueError(f"{name}: expected head_dim {head_type.dim} (the per-head type), got {x.shape[-1]}")
-    if rotation.shape != x.shape[:-2] + (3, 3):
-        raise ValueError(
-            f"rotation: expected shape {tuple(x.shape[:-2]) + (3, 3)} to match {name}, got {tuple(rotation.shape)}"
-        )
-    if translation.shape != x.shape[:-2] + (3,):
-        raise ValueError(
-            f"translation: expected shape {tuple(x.shape[:-2]) + (3,)} to match {name}, got {tuple(translation.shape)}"
-        )
-
-
-def _transform(
-    x: Tensor,
-    rotation: Tensor,
-    translation: Tensor | None,
-    head_type: HeadTypeLike,
-    wigner: dict[int, Tensor] | None,
-    inverse: bool,
-) -> Tensor:
-    """Apply rho(g) (or rho(g)^-1) per token to a per-head tensor ``(M, H, dh)`` with ``M`` tokens."""
-    m, h, dh = x.shape
-    s, v, p = head_type.scalars, head_type.vectors, head_type.points
-    nvp = v + p
-    parts: list[Tensor] = []
-    if s:
-        parts.append(x[..., :s])
-    off = s
-    if nvp:
-        trip = x[..., off : off + 3 * nvp]
-        off += 3 * nvp
-        if inverse and p and translation is not None:
-            trip = trip.reshape(m, h, nvp, 3)
-            trip = torch.cat([trip[:, :, :v], trip[:, :, v:] - translation[:, None, None, :]], dim=2)
-        rot = rotation if inverse else rotation.transpose(-1, -2)  # row vectors: x R^T = (R x)^T
-        out = torch.bmm(trip.reshape(m, h * nvp, 3), rot).reshape(m, h, nvp, 3)
-        if not inverse and p and translation is not None:
-            out = torch.cat([out[:, :, :v], out[:, :, v:] + translation[:, None, None, :]], dim=2)
-        parts.append(out.reshape(m, h, 3 * nvp))
-    for l, mult in head_type.irreps:
-        width = mult * (2 * l + 1)
-        if width == 0:
-            continue
-        block = x[..., off : off + width]
-        off += width
-        if l == 0:
-            parts.append(block)
-            continue
-        assert wigner is not None
-        d = wigner[l]
-        d = d if inverse else d.transpose(-1, -2)
-        out = torch.bmm(block.reshape(m, h * mult, 2 * l + 1), d)
-        parts.append(out.reshape(m, h, width))
-    if off != dh:
-        raise ValueError(f"head_type: its dim {off} does not match head_dim {dh}")
-    return parts[0] if len(parts) == 1 else torch.cat(parts, dim=-1)
-
-
-def to_global(
-    x: Tensor,
-    rotation: Tensor,
-    translation: Tensor,
-    head_type: HeadTypeLike,
-    *,
-    wigner: dict[int, Tensor] | None = None,
-) -> Tensor:
-    """Move per-head canonical features to the global frame: ``rho(g) x`` per token.
-
-    Scalars are unchanged, vectors rotated (``R v``), points rotated and translated (``R p + t``),
-    irreps multiplied by their Wigner-D matrices.
-
-    Args:
-        x: ``(..., N, H, dh)`` per-head features, each head laid out by ``head_type``.
-        rotation: ``(..., N, 3, 3)`` token rotations (local-to-world).
-        translation: ``(..., N, 3)`` token origins in the world.
-        head_type: per-head feature type (``dim == dh``).
-        wigner: optional precomputed ``{l: D_l (..., N, 2l+1, 2l+1)}``.
-
-    Returns:
-        ``(..., N, H, dh)`` global-frame features.
-    """
-    _check_frames(x, rotation, translation, head_type, "x")
-    lead = x.shape[:-2]
-    if wigner is None:
-        wigner = _irreps_wigner(rotation, head_type)
-    flat_w = {l: d.reshape(-1, 2 * l + 1, 2 * l + 1) for l, d in wigner.items()}
-    out = _transform(
-        x.reshape(-1, *x.shape[-2:]), rotation.reshape(-1, 3, 3), translation.reshape(-1, 3), head_type, flat_w, False
-    )
-    return out.reshape(*lead, *x.shape[-2:])
-
-
-def to_local(
-    x: Tensor,
-    rotation: Tensor,
-    translation: Tensor,
-    head_type: HeadTypeLike,
-    *,
-    wigner: dict[int, Tensor] | None = None,
-) -> Tensor:
-    """Inverse of :func:`to_global`: ``rho(g)^-1 x`` per token (``R^T v``, ``R^T (p - t)``, ``D^T x``).
-
-    Shapes as in :func:`to_global`.
-    """
-    _check_frames(x, rotation, translation, head_type, "x")
-    lead = x.shape[:-2]
-    if wigner is None:
-        wigner = _irreps_wigner(rotation, head_type)
-    flat_w = {l: d.reshape(-1, 2 * l + 1, 2 * l + 1) for l, d in wigner.items()}
-    out = _transform(
-        x.reshape(-1, *x.shape[-2:]), rotation.reshape(-1, 3, 3), translation.reshape(-1, 3), head_type, flat_w, True
-    )
-    return out.reshape(*lead, *x.shape[-2:])
-
-
-# ----------------------------------------------------------------------------------------------
 # folding the similarity into q/k channels
 # ----------------------------------------------------------------------------------------------
 
 
 def _round8(n: int) -> int:
     return max(8, -(-n // 8) * 8)
-
-
-def pad_last(x: Tensor, width: int) -> Tensor:
-    """Zero-pad the last dimension of ``x`` to ``width`` (no copy when it already has it)."""
-    extra = width - x.shape[-1]
-    if extra < 0:
-        raise ValueError(f"width: expected at least {x.shape[-1]}, got {width}")
-    return x if extra == 0 else F.pad(x, (0, extra))
-
-
-def _point_slice(head_type: HeadTypeLike) -> tuple[int, int]:
-    start = head_type.scalars + 3 * head_type.vectors
-    return start, start + 3 * head_type.points
 
 
 def _gamma(distance_scale: Tensor | float, heads: int, like: Tensor) -> Tensor:
@@ -235,46 +95,6 @@ def _gamma(distance_scale: Tensor | float, heads: int, like: Tensor) -> Tensor:
     if gamma.shape != (heads,):
         raise ValueError(f"distance_scale: expected a scalar or shape ({heads},), got {tuple(gamma.shape)}")
     return gamma
-
-
-def fold_query(
-    q_global: Tensor,
-    head_type: HeadTypeLike,
-    *,
-    point_similarity: str = "distance",
-    distance_scale: Tensor | float = 1.0,
-    width: int | None = None,
-) -> Tensor:
-    """Global-frame queries ``(..., H, dh)`` -> SDPA queries ``(..., H, width)``.
-
-    ``"distance"``: the point part becomes ``2 gamma P`` and one channel ``-gamma`` is appended;
-    ``"dot"``: unchanged. Zero padding up to ``width`` (default: the next multiple of 8).
-    """
-    heads = q_global.shape[-2]
-    if point_similarity == "distance" and head_type.points:
-        a, b = _point_slice(head_type)
-        gamma = _gamma(distance_scale, heads, q_global)[:, None]  # (H, 1)
-        extra = (-gamma).expand(*q_global.shape[:-1], 1)
-        q_global = torch.cat([q_global[..., :a], q_global[..., a:b] * (2.0 * gamma), q_global[..., b:], extra], dim=-1)
-    return pad_last(q_global, _round8(q_global.shape[-1]) if width is None else width)
-
-
-def fold_key(
-    k_global: Tensor,
-    head_type: HeadTypeLike,
-    *,
-    point_similarity: str = "distance",
-    width: int | None = None,
-) -> Tensor:
-    """Global-frame keys ``(..., H, dh)`` -> SDPA keys ``(..., H, width)``.
-
-    ``"distance"`` appends one channel ``sum_c |P_c|^2`` over the point channels.
-    """
-    if point_similarity == "distance" and head_type.points:
-        a, b = _point_slice(head_type)
-        pts = k_global[..., a:b]
-        k_global = torch.cat([k_global, (pts * pts).sum(dim=-1, keepdim=True)], dim=-1)
-    return pad_last(k_global, _round8(k_global.shape[-1]) if width is None else width)
 
 
 def folded_width(head_type: HeadTypeLike, point_similarity: str) -> int:
@@ -321,7 +141,11 @@ def causal_visibility(
     tokens of ``A`` arms ordered time-major (``k * A + a``) with ``causal_block = A``, so every arm
     sees every arm's step ``k`` and the attention is symmetric under a permutation of the arms.
     """
-    check_causal_block(causal_block)
+    return _causal_pattern(num_queries, num_keys, check_causal_block(causal_block), device)
+
+
+def _causal_pattern(num_queries: int, num_keys: int, causal_block: int, device: torch.device | None) -> Tensor:
+    """:func:`causal_visibility` on a validated ``causal_block``."""
     qb = torch.arange(num_queries, device=device) // causal_block
     kb = torch.arange(num_keys, device=device) // causal_block
     return qb[:, None] >= kb[None, :]
@@ -362,6 +186,9 @@ def attention_mask(
 ) -> tuple[Tensor | None, bool]:
     """One boolean ``attn_mask`` for SDPA (``True`` = attend) and whether to pass ``is_causal``.
 
+    This is where the attention validates ``causal_block`` and the causal shape (``Nq == Nk``),
+    once per call.
+
     Rows that would see no key are opened to all keys (their output is zeroed by the caller, see
     :func:`visible_rows`), so the softmax never divides by zero and no NaN appears, not even in
     gradients.
@@ -382,149 +209,15 @@ def attention_mask(
         raise ValueError(f"causal: expected as many queries as keys, got {num_queries} and {num_keys}")
     if key_mask is None:
         if causal and causal_block > 1:
-            return causal_visibility(num_queries, num_keys, causal_block, device=device)[None, None], False
+            return _causal_pattern(num_queries, num_keys, causal_block, device)[None, None], False
         return None, causal
     if causal:
-        pattern = causal_visibility(num_queries, num_keys, causal_block, device=key_mask.device)
+        pattern = _causal_pattern(num_queries, num_keys, causal_block, key_mask.device)
         mask = pattern & key_mask[:, None, :]  # (B, Nq, Nk)
         empty = ~mask.any(dim=-1, keepdim=True)
         return (mask | empty)[:, None], False
     empty = ~key_mask.any(dim=-1, keepdim=True)
     return (key_mask | empty)[:, None, None, :], False
-
-
-# ----------------------------------------------------------------------------------------------
-# the attention primitive
-# ----------------------------------------------------------------------------------------------
-
-
-def gta_attention(
-    q: Tensor,
-    k: Tensor,
-    v: Tensor,
-    query_rotation: Tensor,
-    query_translation: Tensor,
-    key_rotation: Tensor,
-    key_translation: Tensor,
-    head_type: HeadTypeLike,
-    *,
-    point_similarity: str = "distance",
-    distance_scale: Tensor | float = 1.0,
-    key_mask: Tensor | None = None,
-    causal: bool = False,
-    causal_block: int = 1,
-    dropout_p: float = 0.0,
-    scale: float | None = None,
-    recenter: bool | None = None,
-    query_wigner: dict[int, Tensor] | None = None,
-    key_wigner: dict[int, Tensor] | None = None,
-) -> Tensor:
-    """Geometric Transform Attention on per-head canonical q, k, v.
-
-    Args:
-        q: ``(..., Nq, H, dh)`` canonical queries (in each query token's frame).
-        k: ``(..., Nk, H, dh)`` canonical keys.
-        v: ``(..., Nk, H, dh)`` canonical values.
-        query_rotation: ``(..., Nq, 3, 3)``; query_translation: ``(..., Nq, 3)``: query poses.
-        key_rotation: ``(..., Nk, 3, 3)``; key_translation: ``(..., Nk, 3)``: key poses.
-        head_type: per-head feature type (``dim == dh``).
-        point_similarity: ``"distance"`` (negative squared distance on points: SE(3)-invariant scores)
-            or ``"dot"`` (dot product on global points: rotation-invariant only).
-        distance_scale: ``gamma``, a scalar or one per head ``(H,)`` (``"distance"`` only).
-        key_mask: ``(..., Nk)`` bool, ``True`` = valid key.
-        causal: query ``i`` attends to keys ``0..i`` (needs ``Nq == Nk``); with ``causal_block > 1``
-            to the keys of its block and the blocks before (:func:`causal_visibility`).
-        causal_block: block size of the causal pattern (1 = plain causal).
-        dropout_p: dropout on the attention weights (pass 0 at evaluation).
-        scale: score scale, default ``1 / sqrt(dh)`` (padding does not change it).
-        recenter: re-centre all global points on the mean valid key position before folding (a
-            common translation: scores and outputs are unchanged in exact arithmetic, float32 keeps
-            its digits under large translations). Default: on for ``"distance"``, off for ``"dot"``
-            (where the world origin is part of the definition).
-        query_wigner, key_wigner: optional precomputed ``{l: D_l}`` for irreps channels.
-
-    Returns:
-        ``(..., Nq, H, dh)`` outputs in each query's frame; rows that see no key are zeros.
-    """
-    if point_similarity not in POINT_SIMILARITIES:
-        raise ValueError(f"point_similarity: expected one of {POINT_SIMILARITIES}, got {point_similarity!r}")
-    _check_frames(q, query_rotation, query_translation, head_type, "q")
-    _check_frames(k, key_rotation, key_translation, head_type, "k")
-    if v.shape != k.shape:
-        raise ValueError(f"v: expected the shape of k {tuple(k.shape)}, got {tuple(v.shape)}")
-    lead = q.shape[:-3]
-    if k.shape[:-3] != lead:
-        raise ValueError(f"k: expected batch dims {tuple(lead)} like q, got {tuple(k.shape[:-3])}")
-    nq, heads, dh = q.shape[-3:]
-    nk = k.shape[-3]
-    if key_mask is not None:
-        if key_mask.dtype != torch.bool:
-            raise TypeError(f"key_mask: expected a bool tensor, got {key_mask.dtype}")
-        if key_mask.shape != lead + (nk,):
-            raise ValueError(f"key_mask: expected shape {tuple(lead) + (nk,)}, got {tuple(key_mask.shape)}")
-    if recenter is None:
-        recenter = point_similarity == "distance"
-
-    b = math.prod(lead)
-    q = q.reshape(b, nq, heads, dh)
-    k = k.reshape(b, nk, heads, dh)
-    v = v.reshape(b, nk, heads, dh)
-    rq, tq = query_rotation.reshape(b, nq, 3, 3), query_translation.reshape(b, nq, 3)
-    rk, tk = key_rotation.reshape(b, nk, 3, 3), key_translation.reshape(b, nk, 3)
-    km = None if key_mask is None else key_mask.reshape(b, nk)
-    if km is None and nk == 0:  # an empty key set: every row sees no key (zeros, see visible_rows)
-        km = torch.zeros(b, 0, dtype=torch.bool, device=k.device)
-    same = query_rotation is key_rotation and query_translation is key_translation and km is None
-    if km is not None:  # masked keys may hold anything: identity poses before any arithmetic
-        eye = torch.eye(3, dtype=rk.dtype, device=rk.device)
-        rk = torch.where(km[:, :, None, None], rk, eye)
-        tk = torch.where(km[:, :, None], tk, torch.zeros((), dtype=tk.dtype, device=tk.device))
-    if recenter and head_type.points:
-        ref = masked_mean_translation(tk, km).detach()[:, None, :]
-        tq, tk = tq - ref, tk - ref
-
-    if query_wigner is None:
-        query_wigner = _irreps_wigner(rq, head_type)
-    if key_wigner is None:
-        key_wigner = query_wigner if same else _irreps_wigner(rk, head_type)
-    wq = {l: d.reshape(b * nq, 2 * l + 1, 2 * l + 1) for l, d in query_wigner.items()}
-    wk = {l: d.reshape(b * nk, 2 * l + 1, 2 * l + 1) for l, d in key_wigner.items()}
-
-    flat_rq, flat_tq = rq.reshape(-1, 3, 3), tq.reshape(-1, 3)
-    flat_rk, flat_tk = rk.reshape(-1, 3, 3), tk.reshape(-1, 3)
-    # keys and values share poses: one batched matmul for both
-    kv = torch.cat([k, v], dim=2).reshape(b * nk, 2 * heads, dh)
-    kv_g = _transform(kv, flat_rk, flat_tk, head_type, wk, False).reshape(b, nk, 2 * heads, dh)
-    k_g, v_g = kv_g[:, :, :heads], kv_g[:, :, heads:]
-    q_g = _transform(q.reshape(b * nq, heads, dh), flat_rq, flat_tq, head_type, wq, False).reshape(b, nq, heads, dh)
-
-    width = folded_width(head_type, point_similarity)
-    gamma = _gamma(distance_scale, heads, q_g)
-    qf = fold_query(q_g, head_type, point_similarity=point_similarity, distance_scale=gamma, width=width)
-    kf = fold_key(k_g, head_type, point_similarity=point_similarity, width=width)
-    vf = pad_last(v_g, width)
-    if km is not None:
-        valid = km[:, :, None, None]
-        zero = torch.zeros((), dtype=kf.dtype, device=kf.device)
-        kf = torch.where(valid, kf, zero)
-        vf = torch.where(valid, vf, zero)
-
-    attn_mask, is_causal = attention_mask(km, causal, nq, nk, causal_block, device=qf.device)
-    out = F.scaled_dot_product_attention(
-        qf.transpose(1, 2),
-        kf.transpose(1, 2),
-        vf.transpose(1, 2),
-        attn_mask=attn_mask,
-        dropout_p=dropout_p,
-        is_causal=is_causal,
-        scale=(1.0 / math.sqrt(dh)) if scale is None else scale,
-    )  # (b, H, nq, width)
-    out = out.transpose(1, 2)[..., :dh].reshape(b * nq, heads, dh)
-    out = _transform(out, flat_rq, flat_tq, head_type, wq, True).reshape(b, nq, heads, dh)
-    rows = visible_rows(km, causal, nq, causal_block)
-    if rows is not None:
-        out = torch.where(rows[:, :, None, None], out, torch.zeros((), dtype=out.dtype, device=out.device))
-    return out.reshape(*lead, nq, heads, dh)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -806,8 +499,9 @@ def gta_multi_head_attention(
 ) -> Tensor:
     r"""Multi-head GTA from token features to output features in one pass (what :class:`GTAttention` runs).
 
-    Equal to ``out_proj(gta_attention(q_proj(xq), k_proj(xk), v_proj(xk), ...))`` with per-head
-    projections laid out ``(heads, head_dim)``, but organized for speed: each kind of channel
+    Equal to ``out_proj(gta_attention(q_proj(xq), k_proj(xk), v_proj(xk), ...))``, with the unfused
+    reference :func:`geotok.testing.reference_attention.gta_attention` and per-head projections laid
+    out ``(heads, head_dim)`` (the tests check this), but organized for speed: each kind of channel
     (scalars, vectors, points, each irreps degree) of all heads is projected by its own rows of the
     weights, moved to the world with one batched matmul per token (q, k and v together in
     self-attention), written once into the padded SDPA inputs, and the attention output is brought
@@ -825,7 +519,14 @@ def gta_multi_head_attention(
         q_weight, k_weight, v_weight: ``(H*dh, C)`` projections, rows laid out ``(H, dh)``; biases ``(H*dh,)``
             (``k_*`` and ``v_*`` are unused with ``folded_keys``).
         out_weight: ``(C_out, H*dh)``, columns laid out ``(H, dh)``; out_bias ``(C_out,)``.
-        point_similarity, distance_scale, key_mask, causal, causal_block, dropout_p: as in :func:`gta_attention`.
+        point_similarity: ``"distance"`` (negative squared distance on points: SE(3)-invariant
+            scores) or ``"dot"`` (dot product on global points: rotation-invariant only).
+        distance_scale: ``gamma``, a scalar or one per head ``(H,)`` (``"distance"`` only).
+        key_mask: ``(B, Nk)`` bool, ``True`` = valid key; masked keys may hold anything.
+        causal: query ``i`` attends to keys ``0..i`` (needs ``Nq == Nk``); with ``causal_block > 1``
+            to the keys of its block and the blocks before (:func:`causal_visibility`).
+        causal_block: block size of the causal pattern (1 = plain causal).
+        dropout_p: dropout on the attention weights (pass 0 at evaluation).
         query_mask: ``(B, Nq)`` bool; outputs of masked queries are zero, their features and poses
             may hold anything.
         folded_keys: keys and values prepared by :func:`gta_fold_keys` (cross-attention; then
@@ -900,8 +601,6 @@ def gta_multi_head_attention(
         fq = rq.reshape(b * nq, 3, 3), tq.reshape(b * nq, 3)
         wq = _flat_wigner(rq, head_type)
         (q_parts,) = _project(xq, [q_weight], [q_bias], fq, wq, heads, blocks, sizes)
-    if causal and nq != nk:
-        raise ValueError(f"causal: expected as many queries as keys, got {nq} and {nk}")
     qf = _fold_query_parts(q_parts, p_kind, gamma, width).view(b, nq, heads, width).transpose(1, 2)
 
     attn_mask, is_causal = attention_mask(key_mask, causal, nq, nk, causal_block, device=qf.device)

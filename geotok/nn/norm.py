@@ -6,14 +6,14 @@ import torch
 import torch.nn.functional as F
 from torch import Tensor, nn
 
-from geotok.features import FeatureType
-from geotok.nn.attention import as_feature_type, check_tokens
-from geotok.tokens import GeometricTokens
+from geotok.features import FeatureType, as_feature_type
+from geotok.nn.declared import DeclaredTypes
+from geotok.tokens import GeometricTokens, check_tokens
 
 __all__ = ["GeometricLayerNorm"]
 
 
-class GeometricLayerNorm(nn.Module):
+class GeometricLayerNorm(DeclaredTypes, nn.Module):
     r"""Layer normalization that respects the kinds of channels of a :class:`FeatureType`.
 
     * scalars: :func:`torch.nn.functional.layer_norm` over the scalar channels (learnable weight and
@@ -73,16 +73,6 @@ class GeometricLayerNorm(nn.Module):
             self.register_parameter("scalar_weight", None)
             self.register_parameter("scalar_bias", None)
             self.gains = nn.ParameterList()
-
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.feature_type,)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type (the input type)."""
-        return self.feature_type
 
     def extra_repr(self) -> str:
         return f"{str(self.feature_type)!r}, eps={self.eps}, elementwise_affine={self.elementwise_affine}"

@@ -5,14 +5,14 @@ from __future__ import annotations
 import torch
 from torch import Tensor, nn
 
-from geotok.features import FeatureParts, FeatureType
-from geotok.nn.attention import as_feature_type, check_tokens
-from geotok.tokens import GeometricTokens
+from geotok.features import FeatureParts, FeatureType, as_feature_type
+from geotok.nn.declared import DeclaredTypes
+from geotok.tokens import GeometricTokens, check_tokens
 
 __all__ = ["GlobalPool"]
 
 
-class GlobalPool(nn.Module):
+class GlobalPool(DeclaredTypes, nn.Module):
     r"""Decanonicalize the tokens and average them: one world-frame feature per batch element.
 
     Each token's features are moved to the world frame with :meth:`GeometricTokens.to_global`
@@ -41,16 +41,6 @@ class GlobalPool(nn.Module):
         super().__init__()
         self.feature_type = as_feature_type(feature_type, "feature_type")
         self.return_parts = bool(return_parts)
-
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.feature_type,)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type: the pooled world-frame features."""
-        return self.feature_type
 
     def extra_repr(self) -> str:
         return f"{str(self.feature_type)!r}, return_parts={self.return_parts}"

@@ -16,12 +16,12 @@ from __future__ import annotations
 import torch
 from torch import nn
 
-from geotok.features import FeatureType
-from geotok.nn.attention import GTAKeyCache, GTAttention, as_feature_type, check_tokens
+from geotok.features import FeatureType, as_feature_type
+from geotok.nn.attention import GTAKeyCache, GTAttention
 from geotok.nn.config import BlockConfig, as_block_config
 from geotok.nn.feedforward import GeometricFeedForward
 from geotok.nn.norm import GeometricLayerNorm
-from geotok.tokens import GeometricTokens
+from geotok.tokens import GeometricTokens, check_tokens
 
 __all__ = [
     "GeometricTransformerEncoderLayer",

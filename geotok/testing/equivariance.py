@@ -77,7 +77,7 @@ class GroupAction:
 
     def __init__(self, fn: Callable[[Any, Any], Any], name: str) -> None:
         if not callable(fn):
-            raise TypeError(f"fn must be callable (g, x) -> x, got {type(fn).__name__}")
+            raise TypeError(f"fn: expected a callable (g, x) -> x, got {type(fn).__name__}")
         self.fn = fn
         self.name = str(name)
 
@@ -182,7 +182,7 @@ def by_representation(rep: Any) -> GroupAction:
         A :class:`GroupAction`.
     """
     if not hasattr(rep, "apply") or not callable(rep.apply):
-        raise TypeError(f"rep must have an .apply(g, x) method, got {type(rep).__name__}")
+        raise TypeError(f"rep: expected an object with an .apply(g, x) method, got {type(rep).__name__}")
     name = f"by_representation({rep})"
 
     def act(g: Any, x: Any) -> Any:
@@ -231,8 +231,8 @@ def as_action(spec: ActionSpec) -> GroupAction:
     if callable(spec):
         return GroupAction(spec, getattr(spec, "__name__", type(spec).__name__))
     raise TypeError(
-        "an action must be a GroupAction, None, a name such as 'points', a representation or a callable "
-        f"(g, x) -> x; got {type(spec).__name__}"
+        "action: expected a GroupAction, None, a name such as 'points', a representation or a callable "
+        f"(g, x) -> x, got {type(spec).__name__}"
     )
 
 
@@ -605,7 +605,7 @@ def _group_samples(
 ) -> list[Any]:
     if g is None:
         if isinstance(n_samples, bool) or not isinstance(n_samples, int) or n_samples < 1:
-            raise ValueError(f"n_samples must be an int >= 1, got {n_samples!r}")
+            raise ValueError(f"n_samples: expected an int >= 1, got {n_samples!r}")
         gen = torch.Generator().manual_seed(int(seed))
         shape = tuple(int(s) for s in g_shape)
         kinds = DEFAULT_SAMPLE_KINDS
@@ -614,7 +614,7 @@ def _group_samples(
         return [g]
     if isinstance(g, (list, tuple)) and len(g) > 0 and all(isinstance(x, (SE3, Tensor)) for x in g):
         return list(g)
-    raise TypeError(f"g must be None, an SE3 (or angle tensor) or a list of them, got {type(g).__name__}")
+    raise TypeError(f"g: expected None, an SE3 (or angle tensor) or a list of them, got {type(g).__name__}")
 
 
 #: the default of ``input_actions`` / ``output_actions``: inferred from the declared types of ``fn``

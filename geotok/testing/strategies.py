@@ -132,7 +132,7 @@ def rotation_from_kind(kind: str, n: int, gen: torch.Generator) -> torch.Tensor:
         d = -torch.ones(n, 3, dtype=torch.float64)
         d[torch.arange(n), axis] = 1.0
         return torch.diag_embed(d)
-    raise ValueError(f"kind must be one of {_ELEMENT_KINDS}, got {kind!r}")
+    raise ValueError(f"kind: expected one of {_ELEMENT_KINDS}, got {kind!r}")
 
 
 def _rotations_f64(kind: str, n: int, gen: torch.Generator) -> torch.Tensor:
@@ -195,7 +195,7 @@ def _translations_f64(kind: str, n: int, gen: torch.Generator, max_translation: 
         scale = options[torch.randint(0, 4, (n,), generator=gen)].unsqueeze(-1)
     else:
         if kind not in scales:
-            raise ValueError(f"translation kind must be one of {TRANSLATION_KINDS}, got {kind!r}")
+            raise ValueError(f"translation kind: expected one of {TRANSLATION_KINDS}, got {kind!r}")
         scale = scales[kind]
     t = (2 * torch.rand(n, 3, generator=gen, dtype=torch.float64) - 1) * scale
     return t
@@ -238,7 +238,7 @@ def _check_kinds(kinds: Sequence[str], allowed: Sequence[str], name: str) -> tup
     kinds = tuple(kinds)
     bad = [k for k in kinds if k not in allowed]
     if not kinds or bad:
-        raise ValueError(f"{name} must be a non-empty subset of {tuple(allowed)}, got {kinds}")
+        raise ValueError(f"{name}: expected a non-empty subset of {tuple(allowed)}, got {kinds}")
     return kinds
 
 
@@ -271,7 +271,7 @@ def unit_quaternions(
     random sign, so both ``q`` and ``-q`` (``w < 0``) appear.
     """
     if order not in ("wxyz", "xyzw"):
-        raise ValueError(f"order must be 'wxyz' or 'xyzw', got {order!r}")
+        raise ValueError(f"order: expected 'wxyz' or 'xyzw', got {order!r}")
     return _unit_quaternions(dtype=dtype, batch_shape=batch_shape, order=order, canonical=canonical)
 
 
@@ -296,7 +296,7 @@ def se3_elements(
         translation_kinds: see :data:`TRANSLATION_KINDS`.
     """
     if not max_translation >= 0:
-        raise ValueError(f"max_translation must be >= 0, got {max_translation}")
+        raise ValueError(f"max_translation: expected a number >= 0, got {max_translation}")
     return _se3_elements(
         dtype=dtype,
         batch_shape=batch_shape,

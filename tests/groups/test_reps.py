@@ -381,7 +381,7 @@ def test_so2_errors():
         SO2Rep(torch.ones(2, 2))
     with pytest.raises(TypeError, match="frequencies"):
         SO2Rep(3)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=r"x must have shape \(\.\.\., 4\)"):
+    with pytest.raises(ValueError, match=r"x: expected shape \(\.\.\., 4\)"):
         SO2Rep([1.0, 2.0]).apply(torch.zeros(()), torch.zeros(3))
     with pytest.raises(ValueError, match="does not broadcast"):
         SO2Rep([1.0]).apply(torch.zeros(3), torch.zeros(4, 2))
@@ -453,9 +453,9 @@ def test_scalar_rep_accepts_any_group():
 @pytest.mark.parametrize("rep", [ScalarRep(2), VectorRep(2), PointRep(2), WignerDRep(2, 1), DirectSumRep([VectorRep(1), PointRep(1)])])
 def test_bad_inputs(rep):
     g = SE3.identity((3,), dtype=torch.float64)
-    with pytest.raises(ValueError, match=rf"x must have shape \(\.\.\., {rep.dim}\)"):
+    with pytest.raises(ValueError, match=rf"x: expected shape \(\.\.\., {rep.dim}\)"):
         rep.apply(g, torch.zeros(3, rep.dim + 1, dtype=torch.float64))
-    with pytest.raises(ValueError, match=r"x must have shape"):
+    with pytest.raises(ValueError, match=r"x: expected shape"):
         rep.apply_inverse(g, torch.zeros((), dtype=torch.float64))
     with pytest.raises(TypeError, match="floating-point"):
         rep.apply(g, torch.zeros(3, rep.dim, dtype=torch.long))
@@ -464,22 +464,22 @@ def test_bad_inputs(rep):
     with pytest.raises(ValueError, match="does not broadcast"):
         rep.apply(g, torch.zeros(4, rep.dim, dtype=torch.float64))
     if not isinstance(rep, ScalarRep):
-        with pytest.raises(TypeError, match="g must be a geotok.groups.SE3"):
+        with pytest.raises(TypeError, match="g: expected a geotok.groups.SE3"):
             rep.apply(torch.eye(3), torch.zeros(rep.dim))
 
 
 def test_constructor_errors():
-    with pytest.raises(ValueError, match="n must be"):
+    with pytest.raises(ValueError, match="n: expected a non-negative int, got -1"):
         VectorRep(-1)
-    with pytest.raises(ValueError, match="n must be"):
+    with pytest.raises(TypeError, match="n: expected an int, got float 1.5"):
         PointRep(1.5)  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match="l must be"):
+    with pytest.raises(ValueError, match="l: expected a non-negative int"):
         WignerDRep(-1)
-    with pytest.raises(ValueError, match="l must be"):
+    with pytest.raises(ValueError, match="l: expected a non-negative int"):
         wigner_d(-2, torch.eye(3))
-    with pytest.raises(ValueError, match="rotation must have shape"):
+    with pytest.raises(ValueError, match="rotation: expected shape"):
         wigner_d(2, torch.eye(4))
-    with pytest.raises(TypeError, match="rotation must be a floating-point"):
+    with pytest.raises(TypeError, match="rotation: expected a floating-point"):
         wigner_d(2, torch.eye(3, dtype=torch.long))
 
 

@@ -370,16 +370,16 @@ Z3 = torch.zeros(3, dtype=F64)
 @pytest.mark.parametrize(
     "R, t, exc, pattern",
     [
-        (torch.eye(4, dtype=F64), Z3, ValueError, r"rotation must have shape \(\.\.\., 3, 3\), got \(4, 4\)"),
-        (I3, torch.zeros(4, dtype=F64), ValueError, r"translation must have shape \(\.\.\., 3\)"),
-        (I3 * 1.1, Z3, ValueError, r"rotation must be rotation matrices .*R\^T R - I"),
+        (torch.eye(4, dtype=F64), Z3, ValueError, r"rotation: expected shape \(\.\.\., 3, 3\), got \(4, 4\)"),
+        (I3, torch.zeros(4, dtype=F64), ValueError, r"translation: expected shape \(\.\.\., 3\)"),
+        (I3 * 1.1, Z3, ValueError, r"rotation: expected rotation matrices .*R\^T R - I"),
         (torch.diag(torch.tensor([1.0, 1.0, -1.0], dtype=F64)), Z3, ValueError, r"rotation .*det"),
-        (I3.clone().index_put_((torch.tensor(0), torch.tensor(0)), torch.tensor(float("nan"), dtype=F64)), Z3, ValueError, "rotation must be finite"),
-        (I3, torch.tensor([0.0, float("inf"), 0.0], dtype=F64), ValueError, "translation must be finite"),
-        (I3, torch.tensor([0.0, float("nan"), 0.0], dtype=F64), ValueError, "translation must be finite"),
-        (I3, Z3.float(), TypeError, "rotation and translation must have the same dtype"),
-        (torch.eye(3, dtype=torch.int64), Z3, TypeError, "rotation must be a floating-point tensor"),
-        (I3, [0.0, 0.0, 0.0], TypeError, "translation must be a torch.Tensor"),
+        (I3.clone().index_put_((torch.tensor(0), torch.tensor(0)), torch.tensor(float("nan"), dtype=F64)), Z3, ValueError, "rotation: expected finite"),
+        (I3, torch.tensor([0.0, float("inf"), 0.0], dtype=F64), ValueError, "translation: expected finite"),
+        (I3, torch.tensor([0.0, float("nan"), 0.0], dtype=F64), ValueError, "translation: expected finite"),
+        (I3, Z3.float(), TypeError, "rotation, translation: expected the same dtype"),
+        (torch.eye(3, dtype=torch.int64), Z3, TypeError, "rotation: expected a floating-point tensor"),
+        (I3, [0.0, 0.0, 0.0], TypeError, "translation: expected a torch.Tensor"),
     ],
 )
 def test_bad_inputs(R, t, exc, pattern):
@@ -390,30 +390,30 @@ def test_bad_inputs(R, t, exc, pattern):
 def test_bad_conversions_name_the_argument():
     T = torch.eye(4, dtype=F64)
     T[3, 0] = 1.0
-    with pytest.raises(ValueError, match="matrix must have bottom row"):
+    with pytest.raises(ValueError, match="matrix: expected bottom row"):
         SE3.from_matrix(T)
-    with pytest.raises(ValueError, match="matrix must have shape"):
+    with pytest.raises(ValueError, match="matrix: expected shape"):
         SE3.from_matrix(torch.eye(3, dtype=F64))
-    with pytest.raises(ValueError, match="quat_wxyz must be unit quaternions"):
+    with pytest.raises(ValueError, match="quat_wxyz: expected unit quaternions"):
         SE3.from_pos_quat_wxyz(Z3, torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=F64))
-    with pytest.raises(ValueError, match="quat_xyzw must have shape"):
+    with pytest.raises(ValueError, match="quat_xyzw: expected shape"):
         SE3.from_pos_quat_xyzw(Z3, torch.zeros(3, dtype=F64))
-    with pytest.raises(ValueError, match="position must be finite"):
+    with pytest.raises(ValueError, match="position: expected finite"):
         SE3.from_pos_quat_wxyz(torch.tensor([float("nan"), 0, 0], dtype=F64), torch.tensor([1.0, 0, 0, 0], dtype=F64))
-    with pytest.raises(ValueError, match="rotvec must have shape"):
+    with pytest.raises(ValueError, match="rotvec: expected shape"):
         SE3.from_pos_rotvec(Z3, torch.zeros(4, dtype=F64))
-    with pytest.raises(ValueError, match="twist must have shape"):
+    with pytest.raises(ValueError, match="twist: expected shape"):
         SE3.exp(torch.zeros(3, dtype=F64))
     g = SE3.identity(dtype=F64)
-    with pytest.raises(ValueError, match="points must have shape"):
+    with pytest.raises(ValueError, match="points: expected shape"):
         g.transform_points(torch.zeros(2, dtype=F64))
-    with pytest.raises(TypeError, match="vectors must have the SE3's dtype"):
+    with pytest.raises(TypeError, match="vectors: expected the SE3's dtype"):
         g.transform_vectors(torch.zeros(3))
     with pytest.raises(TypeError):
         g @ torch.eye(3, dtype=F64)
     with pytest.raises(TypeError):
         torch.eye(3, dtype=F64) @ g
-    with pytest.raises(TypeError, match="other must be an SE3"):
+    with pytest.raises(TypeError, match="other: expected an SE3"):
         g.relative_to(I3)
 
 

@@ -463,14 +463,14 @@ def test_float32(R):
     ],
 )
 def test_bad_shapes(fn, shape, name):
-    with pytest.raises(ValueError, match=rf"^{name} must have shape"):
+    with pytest.raises(ValueError, match=rf"^{name}: expected shape"):
         fn(torch.zeros(shape, dtype=F64))
 
 
 def test_bad_quaternions():
-    with pytest.raises(ValueError, match="q must be unit quaternions"):
+    with pytest.raises(ValueError, match="q: expected unit quaternions"):
         so3.quat_wxyz_to_matrix(torch.tensor([1.0, 1.0, 0.0, 0.0], dtype=F64))
-    with pytest.raises(ValueError, match="q must be finite"):
+    with pytest.raises(ValueError, match="q: expected finite"):
         so3.quat_xyzw_to_matrix(torch.tensor([0.0, 0.0, 0.0, float("nan")], dtype=F64))
     # validate=False normalizes instead
     R = so3.quat_wxyz_to_matrix(torch.tensor([2.0, 0.0, 0.0, 2.0], dtype=F64), validate=False)
@@ -478,9 +478,9 @@ def test_bad_quaternions():
 
 
 def test_bad_types():
-    with pytest.raises(TypeError, match="R must be a floating-point tensor"):
+    with pytest.raises(TypeError, match="R: expected a floating-point tensor"):
         so3.so3_log(torch.eye(3, dtype=torch.int64))
-    with pytest.raises(TypeError, match="rotvec must be a torch.Tensor"):
+    with pytest.raises(TypeError, match="rotvec: expected a torch.Tensor"):
         so3.so3_exp([0.0, 0.0, 1.0])
-    with pytest.raises(ValueError, match="M must be finite"):
+    with pytest.raises(ValueError, match="M: expected finite"):
         so3.project_to_so3(torch.full((3, 3), float("nan")))

@@ -13,6 +13,7 @@ from geotok.features import FeatureType
 from geotok.groups import SE3
 from geotok.nn import GTAttention
 from geotok.nn import functional as GF
+from geotok.testing import reference_attention as reference
 from geotok.testing import assert_equivariant, check_equivariance
 from geotok.testing import strategies as gst
 from geotok.tokens import GeometricTokens
@@ -117,7 +118,7 @@ def test_scores_depend_on_relative_poses_only():
     v = torch.cat([torch.eye(nk, dtype=dt)[:, :2], torch.zeros(nk, 6, dtype=dt)], -1).view(1, nk, 1, ht.dim)
     gi = SE3.random((1, 1), dtype=dt, translation_scale=3.0)
     gj = SE3.random((1, nk), dtype=dt, translation_scale=3.0)
-    out = GF.gta_attention(q, k, v, gi.rotation, gi.translation, gj.rotation, gj.translation, ht, distance_scale=gamma)
+    out = reference.gta_attention(q, k, v, gi.rotation, gi.translation, gj.rotation, gj.translation, ht, distance_scale=gamma)
     rel = gj.relative_to(gi.expand(1, nk))[0]  # each key's frame expressed in the query's frame
     pk_in_q = torch.stack([rel[j].transform_points(pk[j]) for j in range(nk)])
     scores = -gamma * ((pq[None] - pk_in_q) ** 2).sum(dim=(-1, -2)) / math.sqrt(ht.dim)
@@ -201,7 +202,7 @@ def test_gta_attention_matches_loop_oracle(data, mode, causal, masked):
     key_mask = None
     if masked:
         key_mask = data.draw(gst.tensors((b, nk))) > 0
-    got = GF.gta_attention(
+    got = reference.gta_attention(
         q, k, v, gq.rotation, gq.translation, gk.rotation, gk.translation, ht,
         point_similarity=mode, distance_scale=gamma, key_mask=key_mask, causal=causal,
     )  # fmt: skip
@@ -225,7 +226,7 @@ def test_fused_module_matches_primitive(data, mode, heads, masked, seed):
     q = attn.q_proj(queries.features).view(2, nq, heads, d)
     k = attn.k_proj(keys.features).view(2, nk, heads, d)
     v = attn.v_proj(keys.features).view(2, nk, heads, d)
-    o = GF.gta_attention(
+    o = reference.gta_attention(
         q, k, v, queries.poses.rotation, queries.poses.translation, keys.poses.rotation, keys.poses.translation,
         attn.head_type, point_similarity=mode, distance_scale=attn.distance_scale, key_mask=keys.mask,
     )  # fmt: skip
@@ -238,15 +239,20 @@ def test_fused_module_matches_primitive(data, mode, heads, masked, seed):
 
 
 @given(data=st.data())
-def test_to_global_matches_feature_type_apply(data):
-    ht = data.draw(feature_types(1))
-    x = data.draw(gst.tensors((3, 2, ht.dim)))  # (N, H, dh)
-    g = data.draw(gst.se3_elements(batch_shape=(3,)))
-    got = GF.to_global(x, g.rotation, g.translation, ht)
-    want = ht.apply(g.unsqueeze(-1).expand(3, 2), x)
-    assert torch.allclose(got, want, atol=1e-10 * (1 + g.translation.abs().max().item()))
-    back = GF.to_local(got, g.rotation, g.translation, ht)
-    assert torch.allclose(back, x, atol=1e-9 * (1 + g.translation.abs().max().item()))
+def test_reference_folding_gives_the_distance_scores(data):
+    """fold_query . fold_key = <q, k> off the points - gamma |P_q - P_k|^2 + gamma |P_q|^2 (constant over keys)."""
+    ht = data.draw(gst.feature_types(max_multiplicity=2))
+    q = data.draw(gst.tensors((3, 2, ht.dim)))  # (N, H, dh)
+    k = data.draw(gst.tensors((3, 2, ht.dim)))
+    gamma = torch.tensor([0.5, 2.0], dtype=torch.float64)
+    got = (reference.fold_query(q, ht, distance_scale=gamma) * reference.fold_key(k, ht)).sum(-1)
+    pts = ht.point_slice
+    rest = [i for i in range(ht.dim) if not pts.start <= i < pts.stop]
+    qp, kp = q[..., pts], k[..., pts]
+    want = (q[..., rest] * k[..., rest]).sum(-1) - gamma * ((qp - kp) ** 2).sum(-1) + gamma * (qp**2).sum(-1)
+    assert torch.allclose(got, want, atol=1e-12, rtol=1e-12)
+    width = GF.folded_width(ht, "distance")
+    assert reference.fold_query(q, ht).shape[-1] == reference.fold_key(k, ht).shape[-1] == width
 
 
 # ----------------------------------------------------------------------------------------------
@@ -307,7 +313,7 @@ def test_invalid_arguments_raise_named_errors():
     with pytest.raises(ValueError, match="keys"):
         cross(tokens)  # self-attention needs key_type == query_type
     with pytest.raises(ValueError, match="point_similarity"):
-        GF.gta_attention(
+        reference.gta_attention(
             torch.zeros(1, 1, 1, 3), torch.zeros(1, 1, 1, 3), torch.zeros(1, 1, 1, 3), torch.eye(3)[None, None],
             torch.zeros(1, 1, 3), torch.eye(3)[None, None], torch.zeros(1, 1, 3), FeatureType(0, 1),
             point_similarity="x",

@@ -9,6 +9,7 @@ from hypothesis import strategies as st
 from geotok.groups import SE3
 from geotok.nn import GTAttention
 from geotok.nn import functional as GF
+from geotok.testing import reference_attention as reference
 from geotok.tokens import GeometricTokens
 from nn_strategies import feature_types, token_sets
 
@@ -43,7 +44,7 @@ def test_raw_gta_attention_with_no_keys_is_zero(dtype, mode):
     k = torch.zeros(2, 0, 2, ht.dim, dtype=dtype)
     pq = SE3.random((2, 3), dtype=dtype, translation_scale=100.0)
     pk = SE3.identity((2, 0), dtype=dtype)
-    out = GF.gta_attention(q, k, k, pq.rotation, pq.translation, pk.rotation, pk.translation, ht, point_similarity=mode)
+    out = reference.gta_attention(q, k, k, pq.rotation, pq.translation, pk.rotation, pk.translation, ht, point_similarity=mode)
     assert out.shape == q.shape and torch.equal(out, torch.zeros_like(out))
 
 

@@ -297,7 +297,7 @@ def test_bad_specs():
     x = torch.randn(4, 3, dtype=F64)
     with pytest.raises(ValueError, match="unknown action"):
         assert_equivariant(centroid, x, "pointz", "points")
-    with pytest.raises(TypeError, match="an action must be"):
+    with pytest.raises(TypeError, match="action: expected a GroupAction"):
         as_action(42)
     with pytest.raises(ValueError, match="input_actions has 2 entries"):
         assert_equivariant(centroid, (x,), ("points", "points"), "points")
@@ -305,7 +305,7 @@ def test_bad_specs():
         assert_equivariant(lambda x: x, torch.randn(4, 2, dtype=F64), "points", "points")
     with pytest.raises(ValueError, match="batch dimension"):
         assert_equivariant(centroid, x, "points", "points", g_shape=(4, 3))
-    with pytest.raises(TypeError, match="g must be"):
+    with pytest.raises(TypeError, match="g: expected None, an SE3"):
         assert_equivariant(centroid, x, "points", "points", g="identity")
     with pytest.raises(TypeError, match="needs g to be a geotok.groups.SE3"):
         rotate_vectors(torch.eye(3), x)
