@@ -198,7 +198,7 @@ def test_weighted_action_loss_is_the_mean_over_the_steps_that_count(B, A, Ta, se
     err = torch.rand(B, A, Ta, 10, generator=gen, dtype=torch.float64)
     keep = torch.rand(B, Ta, generator=gen) > 0.4 if masked else None
     weights = action_loss_weights(*w)
-    assert weights.tolist() == [w[0]] * 3 + [w[1]] * 6 + [w[2]]
+    assert torch.equal(weights, torch.tensor([w[0]] * 3 + [w[1]] * 6 + [w[2]]))  # float32, like the buffer
     out = weighted_action_loss(err, weights, keep)
     # the oracle: the kept (batch, arm, step) rows, then each part's numbers
     rows = err.permute(0, 2, 1, 3)[keep if keep is not None else torch.ones(B, Ta, dtype=torch.bool)]  # (n, A, 10)
@@ -207,7 +207,8 @@ def test_weighted_action_loss_is_the_mean_over_the_steps_that_count(B, A, Ta, se
     for name, sl in parts.items():
         expected = rows[:, sl].mean() if len(rows) else torch.zeros((), dtype=torch.float64)
         torch.testing.assert_close(out[name], expected)
-    total = w[0] * out["loss_translation"] + w[1] * out["loss_rotation"] + w[2] * out["loss_gripper"]
+    wt = weights.double()
+    total = wt[0] * out["loss_translation"] + wt[3] * out["loss_rotation"] + wt[9] * out["loss_gripper"]
     torch.testing.assert_close(out["loss"], total)
     if keep is not None:  # what a padded step holds does not count
         junk = err + 100.0 * (~keep)[:, None, :, None]
