@@ -27,12 +27,16 @@ def _repeat(x, k: int):
     return {key: _repeat(v, k) for key, v in x.items()}
 
 
-@pytest.mark.parametrize("num_arms", [1, 2])
-def test_k_samples_per_observation_equal_the_batch_repeated_k_times(num_arms):
+@pytest.mark.parametrize("num_arms, padded", [(1, False), (2, False), (2, True)])
+def test_k_samples_per_observation_equal_the_batch_repeated_k_times(num_arms, padded):
     cfg = tiny_config(num_arms)
     cfg.flow.samples_per_observation = 3
+    cfg.flow.mask_padded_actions = padded  # then each draw counts the steps of its own observation
     model = make_model(cfg, 1)
     batch = {"obs": random_obs(cfg, batch=2, seed=4), "action": _random_actions(cfg, 2, 5)}
+    pad = torch.zeros(2, cfg.model.horizon, dtype=torch.bool)
+    pad[1, -3:] = True
+    batch["action_is_pad"] = pad
     got = model.compute_loss(batch, generator=torch.Generator().manual_seed(7))
     model.config.flow.samples_per_observation = 1
     want = model.compute_loss(_repeat(batch, 3), generator=torch.Generator().manual_seed(7))

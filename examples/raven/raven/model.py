@@ -134,6 +134,7 @@ class RavenModel(nn.Module):
         # k (noise, time) draws per observation: the encoder and the scene's cross-attention keys and
         # values are computed once for all of them
         context = self.decoder.prepare(pose, scene, cache_memory=k > 1)
+        index = None  # the observation of every row of x1 (None: row b is observation b)
         if k > 1:
             index = torch.arange(x1.shape[0], device=x1.device).repeat_interleave(k)
             x1, context = x1[index], context.index_batch(index)
@@ -143,7 +144,7 @@ class RavenModel(nn.Module):
         keep = None  # every step counts
         if self.config.flow.mask_padded_actions and "action_is_pad" in batch:
             pad = batch["action_is_pad"]
-            keep = ~(pad.repeat_interleave(k, 0) if k > 1 else pad)
+            keep = ~(pad if index is None else pad[index])  # the rows of x1 and of the context: one index
         return weighted_action_loss(err, self.loss_weights, keep)
 
     def forward(self, batch: Mapping[str, Any]) -> dict[str, Tensor]:
