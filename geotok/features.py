@@ -46,13 +46,14 @@ class FeatureBlock(NamedTuple):
     ``slice`` of the last dimension, laid out as ``multiplicity`` contiguous groups of
     :attr:`channel_dim` components (``x[..., block.slice].reshape(..., multiplicity, channel_dim)``).
 
-    Attributes:
-        kind: ``"scalars"``, ``"vectors"``, ``"points"`` or ``"irreps"`` (the kinds of
-            :mod:`geotok.groups.block_actions`).
-        slice: the block's channels in the last dimension.
-        multiplicity: the number of channels.
-        l: the degree of the rotation's action on one channel: 0 for scalars, 1 for vectors and
-            points, the irrep degree for irreps.
+    The fields:
+
+    * ``kind``: ``"scalars"``, ``"vectors"``, ``"points"`` or ``"irreps"`` (the kinds of
+      :mod:`geotok.groups.block_actions`);
+    * ``slice``: the block's channels in the last dimension;
+    * ``multiplicity``: the number of channels;
+    * ``l``: the degree of the rotation's action on one channel: 0 for scalars, 1 for vectors and
+      points, the irrep degree for irreps.
     """
 
     kind: str
