@@ -286,7 +286,10 @@ class Experiment:
         parts = []
         for p in a.policies:
             extra = self.policy_overrides.get(p, [])
-            parts.append(f"{p} {self.steps_of(p)} steps{batch}" + (f" ({', '.join(extra)})" if extra else ""))
+            own = [o.partition("=")[2] for o in extra if o.startswith("train.batch_size=")]
+            rest = [o for o in extra if not o.startswith("train.batch_size=")]
+            at = f" at batch {own[-1]}" if own else batch
+            parts.append(f"{p} {self.steps_of(p)} steps{at}" + (f" ({', '.join(rest)})" if rest else ""))
         return "training: " + "; ".join(parts)
 
     def heldout_table(self) -> list[str]:

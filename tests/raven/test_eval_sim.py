@@ -180,6 +180,7 @@ def test_experiment_gives_each_policy_its_steps_and_overrides(tmp_path, monkeypa
 
     args = experiment.parse_args(["--tasks", "Lift", "--demos", "2", "--policies", "raven", "bc", "--train-steps", "5",
                                   "--policy-steps", "bc=9", "--policy-set", "raven:flow.samples_per_observation=8",
+                                  "bc:train.batch_size=64",
                                   "--out", str(tmp_path)])
     exp = experiment.Experiment(args)
     commands: dict[str, list[str]] = {}
@@ -189,7 +190,8 @@ def test_experiment_gives_each_policy_its_steps_and_overrides(tmp_path, monkeypa
     raven, bc = commands["train-raven-Lift-2demos"], commands["train-bc-Lift-2demos"]
     assert "train.steps=5" in raven and "flow.samples_per_observation=8" in raven
     assert "train.steps=9" in bc and not any(c.startswith("flow.") for c in bc)
-    assert "raven 5 steps at batch 16 (flow.samples_per_observation=8); bc 9 steps at batch 16" in exp.table()
+    assert bc.index("train.batch_size=64") > bc.index("train.batch_size=16")  # the policy's own batch size wins
+    assert "raven 5 steps at batch 16 (flow.samples_per_observation=8); bc 9 steps at batch 64" in exp.table()
 
 
 @pytest.mark.parametrize("argv, message", [
