@@ -18,22 +18,11 @@ from raven.policies import build_model, get_policy
 from raven.policies.act import ACTModel, ACTPolicy
 from raven.policies.act.closed_loop import ensemble
 from raven.policies.act.model import sine_positions_2d
-from raven.synthetic import write_synthetic_dataset
 from raven.training import train
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("act_data")
-    return write_synthetic_dataset(root, episodes=3, steps=16, size=40, seed=4)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/raven/conftest.py
+DATASET_SEED = 4  # of the module's ``dataset`` fixture (tests/raven/conftest.py)
 
 
 def tiny_config(dataset=None, num_arms=1):

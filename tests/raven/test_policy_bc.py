@@ -14,22 +14,11 @@ from raven.data import EpisodeDataset, SequenceDataset
 from raven.policies import build_model, get_policy
 from raven.policies.bc import BCModel, ConvEncoder
 from raven.policies.bc.model import random_shift
-from raven.synthetic import write_synthetic_dataset
 from raven.training import train
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("bc_data")
-    return write_synthetic_dataset(root, episodes=3, steps=16, size=40, seed=2)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/raven/conftest.py
+DATASET_SEED = 2  # of the module's ``dataset`` fixture (tests/raven/conftest.py)
 
 
 def tiny_config(dataset=None, num_arms=1):

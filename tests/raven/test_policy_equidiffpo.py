@@ -32,24 +32,13 @@ from raven.policies import build_model, get_policy
 from raven.policies.equidiffpo import EquiDiffPoConfig, EquiDiffPoModel
 from raven.policies.equidiffpo.encoder import EquivariantImageEncoder
 from raven.policies.equidiffpo.layout import absolute_layout, cyclic_gspace, relative_layout
-from raven.synthetic import write_synthetic_dataset
 from raven.training import train
 
 ORDER = 8
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
-
-
-@pytest.fixture(scope="module")
-def dataset(tmp_path_factory):
-    root = tmp_path_factory.mktemp("equidiffpo_data")
-    return write_synthetic_dataset(root, episodes=3, steps=16, size=40, seed=3)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/raven/conftest.py
+DATASET_SEED = 3  # of the module's ``dataset`` fixture (tests/raven/conftest.py)
 
 
 def tiny_config(dataset=None, action_space="absolute", num_arms=1):
