@@ -107,7 +107,7 @@ def polar_rotation_newton(M: Tensor, iterations: int = 4) -> Tensor:
 @contextlib.contextmanager
 def exportable_geometry() -> Iterator[None]:
     """While tracing, :func:`geotok.groups.project_to_so3` (an SVD, which ONNX lacks) is
-    :func:`polar_rotation_newton` (the encoder looks it up at call time)."""
+    :func:`polar_rotation_newton` (:mod:`raven.observation` looks it up at call time)."""
     import geotok.groups as groups
 
     original = groups.project_to_so3

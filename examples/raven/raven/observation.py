@@ -34,7 +34,8 @@ import torch
 from torch import Tensor
 
 from geotok.cameras import CameraModel, camera_from_parameters
-from geotok.groups import SE3, project_to_so3
+import geotok.groups as groups
+from geotok.groups import SE3
 
 __all__ = ["CameraView", "ArmState", "Observation", "ObservationProcessor", "pose_from_pos_quat_wxyz", "unit_quat_wxyz"]
 
@@ -241,8 +242,8 @@ class ObservationProcessor:
         except ValueError as exc:
             raise ValueError(f"{where}: {exc}") from None
         M = M.to(dtype)
-        try:  # re-orthonormalized: float32 storage
-            extrinsics = SE3(project_to_so3(M[..., :3, :3]), M[..., :3, 3])
+        try:  # re-orthonormalized: float32 storage (looked up at call time: raven.export swaps it while tracing)
+            extrinsics = SE3(groups.project_to_so3(M[..., :3, :3]), M[..., :3, 3])
         except ValueError as exc:
             raise ValueError(f"{where}['extrinsics']: expected a rigid camera-to-world transform: {exc}") from None
         return CameraView(rgb, camera, extrinsics)
