@@ -19,6 +19,7 @@ from torch import nn
 from geotok.features import FeatureType, as_feature_type
 from geotok.nn.attention import GTAKeyCache, GTAttention
 from geotok.nn.config import BlockConfig, as_block_config
+from geotok.nn.declared import DeclaredTypes
 from geotok.nn.feedforward import GeometricFeedForward
 from geotok.nn.norm import GeometricLayerNorm
 from geotok.tokens import GeometricTokens, check_tokens
@@ -95,7 +96,7 @@ def _feedforward(feature_type: FeatureType, config: BlockConfig) -> GeometricFee
     return GeometricFeedForward(feature_type, f.hidden_dim, activation=f.activation, dropout=config.dropout)
 
 
-class GeometricTransformerEncoderLayer(nn.Module):
+class GeometricTransformerEncoderLayer(DeclaredTypes, nn.Module):
     """Pre-norm encoder block: GTA self-attention, then a token-wise feed-forward network.
 
     ``x = x + attn(norm1(x)); x = x + ffn(norm2(x))`` on the canonical features.
@@ -119,16 +120,6 @@ class GeometricTransformerEncoderLayer(nn.Module):
         self.ffn = _feedforward(ft, config)
         self.dropout = nn.Dropout(config.dropout)
 
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.feature_type,)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type (the input type)."""
-        return self.feature_type
-
     def forward(self, tokens: GeometricTokens, *, causal: bool = False, causal_block: int = 1) -> GeometricTokens:
         """Tokens ``(..., N)`` -> tokens ``(..., N)`` with the same poses and mask.
 
@@ -142,7 +133,7 @@ class GeometricTransformerEncoderLayer(nn.Module):
         return tokens.with_features(x)
 
 
-class GeometricTransformerEncoder(nn.Module):
+class GeometricTransformerEncoder(DeclaredTypes, nn.Module):
     """A stack of :class:`GeometricTransformerEncoderLayer` with an optional final norm.
 
     Args:
@@ -174,16 +165,6 @@ class GeometricTransformerEncoder(nn.Module):
         )
         self.norm = GeometricLayerNorm(ft, eps=config.norm_eps) if final_norm else nn.Identity()
 
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input type: the tokens' features (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.feature_type,)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type (the input type)."""
-        return self.feature_type
-
     def forward(self, tokens: GeometricTokens, *, causal: bool = False, causal_block: int = 1) -> GeometricTokens:
         """Run all blocks (``causal`` and ``causal_block`` apply to every self-attention)."""
         check_tokens(tokens, "tokens", self.feature_type)
@@ -192,7 +173,7 @@ class GeometricTransformerEncoder(nn.Module):
         return self.norm(tokens)
 
 
-class GeometricTransformerDecoderLayer(nn.Module):
+class GeometricTransformerDecoderLayer(DeclaredTypes, nn.Module):
     """Pre-norm decoder block: causal GTA self-attention, GTA cross-attention to memory tokens, FFN.
 
     ``x = x + self_attn(norm1(x)); x = x + cross_attn(norm2(x), memory); x = x + ffn(norm3(x))``.
@@ -208,6 +189,8 @@ class GeometricTransformerDecoderLayer(nn.Module):
     Attributes:
         config: the :class:`~geotok.nn.BlockConfig` it was built from.
     """
+
+    input_type_attributes = ("feature_type", "memory_type")
 
     def __init__(
         self,
@@ -234,16 +217,6 @@ class GeometricTransformerDecoderLayer(nn.Module):
         """The cross-attention keys/values of ``memory``, to pass as ``memory`` to :meth:`forward` repeatedly."""
         check_tokens(memory, "memory", self.memory_type)
         return self.cross_attn.precompute_keys(memory)
-
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input types: tokens, memory (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.feature_type, self.memory_type)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type (the tokens' type)."""
-        return self.feature_type
 
     def forward(
         self,
@@ -276,7 +249,7 @@ class GeometricTransformerDecoderLayer(nn.Module):
         return tokens.with_features(x)
 
 
-class GeometricTransformerDecoder(nn.Module):
+class GeometricTransformerDecoder(DeclaredTypes, nn.Module):
     """A stack of :class:`GeometricTransformerDecoderLayer` with an optional final norm.
 
     Args:
@@ -293,6 +266,8 @@ class GeometricTransformerDecoder(nn.Module):
     Shapes:
         tokens ``(..., N)``, memory ``(..., M)`` -> tokens ``(..., N)`` (same poses and mask).
     """
+
+    input_type_attributes = ("feature_type", "memory_type")
 
     def __init__(
         self,
@@ -332,16 +307,6 @@ class GeometricTransformerDecoder(nn.Module):
         check_tokens(memory, "memory", self.memory_type)
         caches = tuple(layer.prepare_memory(memory) for layer in self.layers)
         return DecoderMemoryCache(caches, memory.batch_shape, self)
-
-    @property
-    def input_types(self) -> tuple[FeatureType, ...]:
-        """Declared input types: tokens, memory (for :func:`geotok.testing.assert_equivariant`)."""
-        return (self.feature_type, self.memory_type)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type (the tokens' type)."""
-        return self.feature_type
 
     def forward(
         self,
