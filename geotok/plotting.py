@@ -42,9 +42,9 @@ def _pose(extrinsics: Any, dtype: torch.dtype) -> SE3:
     elif isinstance(extrinsics, (Tensor, np.ndarray)):
         pose = SE3.from_matrix(torch.as_tensor(extrinsics, dtype=dtype))
     else:
-        raise TypeError(f"extrinsics must be an SE3, a (4, 4) matrix or None, got {type(extrinsics).__name__}")
+        raise TypeError(f"extrinsics: expected an SE3, a (4, 4) matrix or None, got {type(extrinsics).__name__}")
     if pose.shape != ():
-        raise ValueError(f"extrinsics must be a single pose (shape ()), got shape {tuple(pose.shape)}")
+        raise ValueError(f"extrinsics: expected a single pose (shape ()), got shape {tuple(pose.shape)}")
     return SE3.unchecked(pose.rotation.detach().cpu().to(dtype), pose.translation.detach().cpu().to(dtype))
 
 
@@ -77,7 +77,7 @@ def plot_camera(
         label: legend label.
     """
     if not isinstance(camera, CameraModel):
-        raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
+        raise TypeError(f"camera: expected a geotok camera model, got {type(camera).__name__}")
     if len(camera.batch_shape):
         raise ValueError(f"plot_camera draws one camera; index the batch first (batch_shape {tuple(camera.batch_shape)})")
     dtype = torch.float64
@@ -161,7 +161,7 @@ def plot_frames(
         linewidth: line width.
     """
     if not isinstance(frames, SE3):
-        raise TypeError(f"frames must be an SE3, got {type(frames).__name__}")
+        raise TypeError(f"frames: expected an SE3, got {type(frames).__name__}")
     from mpl_toolkits.mplot3d.art3d import Line3DCollection
 
     R = frames.rotation.detach().cpu().to(torch.float64).reshape(-1, 3, 3).numpy()

@@ -46,20 +46,20 @@ Pair = tuple[float, float]
 def _pair(value: Any, name: str) -> Pair:
     if isinstance(value, (tuple, list)):
         if len(value) != 2:
-            raise ValueError(f"{name} must be a number or a pair (along rows/v, along columns/u), got {value!r}")
+            raise ValueError(f"{name}: expected a number or a pair (along rows/v, along columns/u), got {value!r}")
         a, b = value
     else:
         a = b = value
     try:
         a, b = float(a), float(b)
     except (TypeError, ValueError):
-        raise TypeError(f"{name} must be a number or a pair of numbers, got {value!r}") from None
+        raise TypeError(f"{name}: expected a number or a pair of numbers, got {value!r}") from None
     return a, b
 
 
 def _positive_int(value: Any, name: str) -> int:
     if isinstance(value, bool) or not isinstance(value, int) or value < 1:
-        raise ValueError(f"{name} must be a positive int, got {value!r}")
+        raise ValueError(f"{name}: expected a positive int, got {value!r}")
     return value
 
 
@@ -158,7 +158,7 @@ def cell_centers(
     else:
         sv, su = _pair(stride, "stride") if stride is not None else (H / Hf, W / Wf)
         if sv <= 0 or su <= 0:
-            raise ValueError(f"stride must be positive, got {stride!r}")
+            raise ValueError(f"stride: expected a positive number, got {stride!r}")
         ov, ou = _pair(offset, "offset") if offset is not None else (0.5 * sv - 0.5, 0.5 * su - 0.5)
     v = ov + sv * torch.arange(Hf, dtype=dtype, device=device)
     u = ou + su * torch.arange(Wf, dtype=dtype, device=device)
@@ -184,19 +184,19 @@ def as_extrinsics(extrinsics: Any, name: str = "extrinsics", *, validate: bool =
         pose = extrinsics
     elif isinstance(extrinsics, Tensor):
         if extrinsics.ndim < 2 or extrinsics.shape[-2:] != (4, 4):
-            raise ValueError(f"{name} must be an SE3 or a tensor of shape (..., 4, 4), got {tuple(extrinsics.shape)}")
+            raise ValueError(f"{name}: expected an SE3 or a tensor of shape (..., 4, 4), got {tuple(extrinsics.shape)}")
         if validate and values_checked() and not bool(torch.isfinite(extrinsics.detach()).all()):
-            raise ValueError(f"{name} must be finite, got NaN or infinite values")
+            raise ValueError(f"{name}: expected finite values, got NaN or infinite values")
         try:
             pose = SE3.from_matrix(extrinsics, validate=validate)
         except ValueError as exc:
             raise ValueError(f"{name} is not a rigid camera-to-world transform: {exc}") from None
     else:
-        raise TypeError(f"{name} must be an SE3 or a torch.Tensor of shape (..., 4, 4), got {type(extrinsics).__name__}")
+        raise TypeError(f"{name}: expected an SE3 or a torch.Tensor of shape (..., 4, 4), got {type(extrinsics).__name__}")
     if validate and values_checked() and not (
         bool(torch.isfinite(pose.rotation.detach()).all()) and bool(torch.isfinite(pose.translation.detach()).all())
     ):
-        raise ValueError(f"{name} must be finite, got NaN or infinite values")
+        raise ValueError(f"{name}: expected finite values, got NaN or infinite values")
     return pose
 
 
@@ -239,7 +239,7 @@ def ray_frames(
             ``pixels`` not a floating-point tensor.
     """
     if not isinstance(camera, CameraModel):
-        raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
+        raise TypeError(f"camera: expected a geotok camera model, got {type(camera).__name__}")
     if validate and values_checked() and bool(camera.is_mirrored.any()):
         raise ValueError(
             "camera is mirrored (fx * fy < 0, e.g. from a single-axis flip): its ray frames would be left-handed; "
@@ -259,11 +259,11 @@ def ray_frames(
     if pixels is None:
         assert feature_size is not None
         if len(feature_size) != 2:
-            raise ValueError(f"feature_size must be (H', W'), got {feature_size!r}")
+            raise ValueError(f"feature_size: expected (H', W'), got {feature_size!r}")
         pixels = cell_centers(camera.height, camera.width, feature_size[0], feature_size[1], stride, offset,
                               dtype=camera.dtype, device=camera.device)
     elif not isinstance(pixels, Tensor) or not pixels.is_floating_point():
-        raise TypeError("pixels must be a floating-point tensor of shape (H', W', 2) or (*batch, H', W', 2)")
+        raise TypeError("pixels: expected a floating-point tensor of shape (H', W', 2) or (*batch, H', W', 2)")
     if pixels.ndim == 3:
         pixels = pixels.reshape((1,) * len(batch) + pixels.shape)
     if pixels.ndim != 3 + len(batch) or pixels.shape[-1] != 2:

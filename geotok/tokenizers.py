@@ -36,7 +36,7 @@ def _feature_type(value: Any) -> FeatureType:
     if isinstance(value, str):
         return FeatureType.parse(value)
     if not isinstance(value, FeatureType):
-        raise TypeError(f"feature_type must be a FeatureType or a str, got {type(value).__name__}")
+        raise TypeError(f"feature_type: expected a FeatureType or a str, got {type(value).__name__}")
     if value.dim == 0:
         raise ValueError("feature_type must have at least one channel")
     return value
@@ -70,7 +70,7 @@ class RayTokenizer(nn.Module):
                  stride: Any = None, offset: Any = None) -> None:
         super().__init__()
         if isinstance(in_channels, bool) or not isinstance(in_channels, int) or in_channels < 1:
-            raise ValueError(f"in_channels must be a positive int, got {in_channels!r}")
+            raise ValueError(f"in_channels: expected a positive int, got {in_channels!r}")
         self.in_channels = in_channels
         self.feature_type = _feature_type(feature_type)
         self.stride = stride
@@ -110,13 +110,13 @@ class RayTokenizer(nn.Module):
             (with ``validate=False``: unless the camera is not a pinhole).
         """
         if not isinstance(feature_map, Tensor) or not feature_map.is_floating_point():
-            raise TypeError("feature_map must be a floating-point tensor of shape (*B, C, H', W')")
+            raise TypeError("feature_map: expected a floating-point tensor of shape (*B, C, H', W')")
         if feature_map.ndim < 3 or feature_map.shape[-3] != self.in_channels:
             raise ValueError(
                 f"feature_map must have shape (*B, {self.in_channels}, H', W'), got {tuple(feature_map.shape)}"
             )
         if not isinstance(camera, CameraModel):
-            raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
+            raise TypeError(f"camera: expected a geotok camera model, got {type(camera).__name__}")
         batch = feature_map.shape[:-3]
         Hf, Wf = feature_map.shape[-2:]
         if stride is None and offset is None:
@@ -182,7 +182,7 @@ def tokenize_views(
     out = []
     for i, (view, tok) in enumerate(zip(views, tokenizers)):
         if not isinstance(view, (tuple, list)) or len(view) != 3:
-            raise ValueError(f"views[{i}] must be a (feature_map, camera, extrinsics) triple")
+            raise ValueError(f"views[{i}]: expected a (feature_map, camera, extrinsics) triple")
         out.append(tok(*view))
     return GeometricTokens.cat(out)
 
@@ -205,7 +205,7 @@ class PoseTokenizer(nn.Module):
     def __init__(self, state_dim: int, feature_type: FeatureType | str, *, bias: bool = True) -> None:
         super().__init__()
         if isinstance(state_dim, bool) or not isinstance(state_dim, int) or state_dim < 0:
-            raise ValueError(f"state_dim must be a non-negative int, got {state_dim!r}")
+            raise ValueError(f"state_dim: expected a non-negative int, got {state_dim!r}")
         self.state_dim = state_dim
         self.feature_type = _feature_type(feature_type)
         if state_dim > 0:
@@ -233,7 +233,7 @@ class PoseTokenizer(nn.Module):
             if state is None:
                 raise ValueError(f"state is required: shape (*B, {self.state_dim})")
             if not isinstance(state, Tensor) or not state.is_floating_point():
-                raise TypeError("state must be a floating-point tensor")
+                raise TypeError("state: expected a floating-point tensor")
             if state.ndim < 1 or state.shape[-1] != self.state_dim:
                 raise ValueError(f"state must have shape (*B, {self.state_dim}), got {tuple(state.shape)}")
             try:
@@ -245,7 +245,7 @@ class PoseTokenizer(nn.Module):
             feats = self.linear(state).expand(batch + (self.feature_type.dim,))
         else:
             if state is not None and (not isinstance(state, Tensor) or state.shape[-1] != 0):
-                raise ValueError("state must be None (or have 0 channels) when state_dim = 0")
+                raise ValueError("state: expected None (or 0 channels) when state_dim = 0")
             assert self.constant is not None
             feats = self.constant.expand(batch + (self.feature_type.dim,))
         pose = pose.expand(*batch)

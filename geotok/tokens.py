@@ -79,11 +79,11 @@ class GeometricTokens:
         if isinstance(feature_type, str):
             feature_type = FeatureType.parse(feature_type)
         if not isinstance(feature_type, FeatureType):
-            raise TypeError(f"feature_type must be a FeatureType or a str, got {type(feature_type).__name__}")
+            raise TypeError(f"feature_type: expected a FeatureType or a str, got {type(feature_type).__name__}")
         if not isinstance(features, Tensor):
-            raise TypeError(f"features must be a torch.Tensor, got {type(features).__name__}")
+            raise TypeError(f"features: expected a torch.Tensor, got {type(features).__name__}")
         if not features.is_floating_point():
-            raise TypeError(f"features must be a floating-point tensor, got dtype {features.dtype}")
+            raise TypeError(f"features: expected a floating-point tensor, got dtype {features.dtype}")
         if features.ndim < 2:
             raise ValueError(f"features must have shape (..., N, C), got {tuple(features.shape)}")
         if features.shape[-1] != feature_type.dim:
@@ -92,7 +92,7 @@ class GeometricTokens:
                 f"{str(feature_type)!r} has dim {feature_type.dim}"
             )
         if not isinstance(poses, SE3):
-            raise TypeError(f"poses must be a geotok.groups.SE3, got {type(poses).__name__}")
+            raise TypeError(f"poses: expected a geotok.groups.SE3, got {type(poses).__name__}")
         if tuple(poses.shape) != tuple(features.shape[:-1]):
             raise ValueError(
                 f"poses must have shape {tuple(features.shape[:-1])} (the features' batch shape and token "
@@ -104,7 +104,7 @@ class GeometricTokens:
             raise ValueError(f"poses is on {poses.device} but features is on {features.device}; use .to()")
         if mask is not None:
             if not isinstance(mask, Tensor):
-                raise TypeError(f"mask must be a bool torch.Tensor or None, got {type(mask).__name__}")
+                raise TypeError(f"mask: expected a bool torch.Tensor or None, got {type(mask).__name__}")
             if mask.dtype != torch.bool:
                 raise TypeError(f"mask must have dtype torch.bool (True = valid token), got {mask.dtype}")
             if tuple(mask.shape) != tuple(features.shape[:-1]):
@@ -182,10 +182,10 @@ class GeometricTokens:
         if isinstance(feature_type, str):
             feature_type = FeatureType.parse(feature_type)
         if not isinstance(feature_type, FeatureType):
-            raise TypeError(f"feature_type must be a FeatureType or a str, got {type(feature_type).__name__}")
+            raise TypeError(f"feature_type: expected a FeatureType or a str, got {type(feature_type).__name__}")
         feature_type.check_features(global_features, "global_features")
         if not isinstance(poses, SE3):
-            raise TypeError(f"poses must be a geotok.groups.SE3, got {type(poses).__name__}")
+            raise TypeError(f"poses: expected a geotok.groups.SE3, got {type(poses).__name__}")
         if tuple(poses.shape) != tuple(global_features.shape[:-1]):
             raise ValueError(
                 f"poses must have shape {tuple(global_features.shape[:-1])} (global_features shape "
@@ -211,7 +211,7 @@ class GeometricTokens:
             ValueError: ``g``'s shape does not broadcast to the batch shape.
         """
         if not isinstance(g, SE3):
-            raise TypeError(f"g must be a geotok.groups.SE3, got {type(g).__name__}")
+            raise TypeError(f"g: expected a geotok.groups.SE3, got {type(g).__name__}")
         batch = tuple(self.batch_shape)
         gshape = tuple(g.shape)
         try:
@@ -253,16 +253,16 @@ class GeometricTokens:
         try:
             items = list(tokens)
         except TypeError:
-            raise TypeError(f"tokens must be a sequence of GeometricTokens, got {type(tokens).__name__}") from None
+            raise TypeError(f"tokens: expected a sequence of GeometricTokens, got {type(tokens).__name__}") from None
         if not items:
             raise ValueError("tokens must contain at least one GeometricTokens")
         for i, t in enumerate(items):
             if not isinstance(t, GeometricTokens):
-                raise TypeError(f"tokens[{i}] must be a GeometricTokens, got {type(t).__name__}")
+                raise TypeError(f"tokens[{i}]: expected a GeometricTokens, got {type(t).__name__}")
         first = items[0]
         nb = len(first.batch_shape)
         if dim not in (-1, nb):
-            raise ValueError(f"dim must be the token axis (-1 or {nb}), got {dim}")
+            raise ValueError(f"dim: expected the token axis (-1 or {nb}), got {dim}")
         for i, t in enumerate(items[1:], start=1):
             if t.feature_type != first.feature_type:
                 raise ValueError(

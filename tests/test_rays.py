@@ -42,7 +42,7 @@ def test_cell_centers_with_stride_and_offset():
         cell_centers(96, 128, 3, 0)
     with pytest.raises(ValueError, match="stride"):
         cell_centers(96, 128, 3, 4, stride=(1, 2, 3))
-    with pytest.raises(ValueError, match="stride must be positive"):
+    with pytest.raises(ValueError, match="stride: expected a positive number"):
         cell_centers(96, 128, 3, 4, stride=-1)
 
 
@@ -261,13 +261,13 @@ def test_bad_inputs_raise():
     ray_frames(rolled, flip, feature_size=(2, 2))  # a 180 degree roll is fine
     nan = torch.eye(4)
     nan[0, 3] = float("nan")
-    with pytest.raises(ValueError, match="extrinsics must be finite"):
+    with pytest.raises(ValueError, match="extrinsics: expected finite values"):
         ray_frames(cam, nan, feature_size=(2, 2))
-    with pytest.raises(ValueError, match="extrinsics must be finite"):
+    with pytest.raises(ValueError, match="extrinsics: expected finite values"):
         ray_frames(cam, SE3.unchecked(torch.eye(3), torch.tensor([0.0, float("nan"), 0.0])), feature_size=(2, 2))
     with pytest.raises(ValueError, match="extrinsics is not a rigid"):
         ray_frames(cam, 2 * torch.eye(4), feature_size=(2, 2))
-    with pytest.raises(ValueError, match=r"extrinsics must be an SE3 or a tensor of shape \(\.\.\., 4, 4\)"):
+    with pytest.raises(ValueError, match=r"extrinsics: expected an SE3 or a tensor of shape \(\.\.\., 4, 4\)"):
         ray_frames(cam, torch.eye(3), feature_size=(2, 2))
     with pytest.raises(TypeError, match="extrinsics"):
         ray_frames(cam, "identity", feature_size=(2, 2))

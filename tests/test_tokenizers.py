@@ -154,7 +154,7 @@ def test_ray_tokenizer_bad_inputs():
         tok(fmap, "pinhole", M)
     nan = M.as_matrix().clone()
     nan[1, 0, 3] = float("nan")
-    with pytest.raises(ValueError, match="extrinsics must be finite"):
+    with pytest.raises(ValueError, match="extrinsics: expected finite values"):
         tok(fmap, pin, nan)
     with pytest.raises(ValueError, match="does not broadcast"):
         tok(torch.randn(2, 8, 3, 3), pin, SE3.identity((2,)))
@@ -210,11 +210,11 @@ def test_pose_tokenizer_bad_inputs():
         tok(pose, torch.zeros(B + 1, 2))
     bad = pose.as_matrix().clone()
     bad[0, 2, 3] = float("inf")
-    with pytest.raises(ValueError, match="pose must be finite"):
+    with pytest.raises(ValueError, match="pose: expected finite values"):
         tok(bad, torch.zeros(B, 2))
     with pytest.raises(ValueError, match="state_dim"):
         PoseTokenizer(-1, FT)
-    with pytest.raises(ValueError, match="state must be None"):
+    with pytest.raises(ValueError, match="state: expected None"):
         PoseTokenizer(0, FT)(pose, torch.zeros(B, 2))
 
 

@@ -137,7 +137,7 @@ def test_transform_per_batch_element_and_dtype():
         tokens.transform(SE3.identity((2,)))
     with pytest.raises(ValueError, match="does not broadcast"):
         tokens.transform(SE3.identity((3, 4)))  # the token axis is not part of g's shape
-    with pytest.raises(TypeError, match="g must be a geotok.groups.SE3"):
+    with pytest.raises(TypeError, match="g: expected a geotok.groups.SE3"):
         tokens.transform(torch.eye(4))  # type: ignore[arg-type]
 
 
@@ -165,7 +165,7 @@ def test_cat():
     assert GeometricTokens.cat([a, a]).mask is None
     assert GeometricTokens.cat([a]) is a
     assert GeometricTokens.cat([a, b], dim=1).num_tokens == 5
-    with pytest.raises(ValueError, match="dim must be the token axis"):
+    with pytest.raises(ValueError, match="dim: expected the token axis"):
         GeometricTokens.cat([a, b], dim=0)
     with pytest.raises(ValueError, match=r"tokens\[1\] has feature type '3s'"):
         GeometricTokens.cat([a, _tokens(ft="3s")])
@@ -282,25 +282,25 @@ def test_bad_inputs():
         GeometricTokens(torch.randn(2, 3, 7), P, ft)
     with pytest.raises(ValueError, match=r"features must have shape \(\.\.\., N, C\)"):
         GeometricTokens(torch.randn(8), P, ft)
-    with pytest.raises(TypeError, match="features must be a floating-point"):
+    with pytest.raises(TypeError, match="features: expected a floating-point"):
         GeometricTokens(torch.zeros(2, 3, 8, dtype=torch.long), P, ft)
-    with pytest.raises(TypeError, match="features must be a torch.Tensor"):
+    with pytest.raises(TypeError, match="features: expected a torch.Tensor"):
         GeometricTokens(z.tolist(), P, ft)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"poses must have shape \(2, 3\).* got \(2, 4\)"):
         GeometricTokens(z, SE3.random((2, 4)), ft)
     with pytest.raises(ValueError, match=r"poses must have shape \(2, 3\).* got \(3,\)"):
         GeometricTokens(z, SE3.random((3,)), ft)  # batch mismatch, even if it would broadcast
-    with pytest.raises(TypeError, match="poses must be a geotok.groups.SE3"):
+    with pytest.raises(TypeError, match="poses: expected a geotok.groups.SE3"):
         GeometricTokens(z, P.as_matrix(), ft)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="poses has dtype torch.float64 but features has dtype torch.float32"):
         GeometricTokens(z, P.to(dtype=torch.float64), ft)
     with pytest.raises(TypeError, match="mask must have dtype torch.bool"):
         GeometricTokens(z, P, ft, torch.ones(2, 3))
-    with pytest.raises(TypeError, match="mask must be a bool torch.Tensor or None"):
+    with pytest.raises(TypeError, match="mask: expected a bool torch.Tensor or None"):
         GeometricTokens(z, P, ft, [[True] * 3] * 2)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"mask must have shape \(2, 3\)"):
         GeometricTokens(z, P, ft, torch.ones(2, 4, dtype=torch.bool))
-    with pytest.raises(TypeError, match="feature_type must be a FeatureType"):
+    with pytest.raises(TypeError, match="feature_type: expected a FeatureType"):
         GeometricTokens(z, P, 8)  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="cannot parse"):
         GeometricTokens(z, P, "8 scalars")
@@ -311,7 +311,7 @@ def test_bad_inputs():
         GeometricTokens.from_global(z, SE3.random((3,)), ft)
     with pytest.raises(ValueError, match="poses has dtype"):
         GeometricTokens.from_global(z, P.to(dtype=torch.float64), ft)
-    with pytest.raises(TypeError, match="poses must be a geotok.groups.SE3"):
+    with pytest.raises(TypeError, match="poses: expected a geotok.groups.SE3"):
         GeometricTokens.from_global(z, None, ft)  # type: ignore[arg-type]
     # with_features validates like the constructor
     with pytest.raises(ValueError, match="features has 5 channels"):

@@ -66,7 +66,7 @@ def camera_from_parameters(
         ValueError: for an unknown model name, or non-zero distortion for a model without one.
     """
     if not isinstance(model, str) or model not in CAMERA_MODELS:
-        raise ValueError(f"model must be one of {sorted(CAMERA_MODELS)}, got {model!r}")
+        raise ValueError(f"model: expected one of {sorted(CAMERA_MODELS)}, got {model!r}")
     K = as_float_tensor(intrinsics, "intrinsics")
     if model == "fisheye":
         if distortion is None:
@@ -77,7 +77,7 @@ def camera_from_parameters(
         k = as_float_tensor(distortion, "distortion")
         if k.numel() and bool((k != 0).any()):
             raise ValueError(
-                f"distortion must be None or zeros for model {model!r} (it has no distortion coefficients); "
+                f"distortion: expected None or zeros for model {model!r} (it has no distortion coefficients); "
                 "use model 'fisheye' for Kannala-Brandt distortion"
             )
     return CAMERA_MODELS[model](K, width=width, height=height, **kwargs)

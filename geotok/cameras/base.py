@@ -54,9 +54,9 @@ def as_float_tensor(value: Any, name: str, *, dtype: torch.dtype | None = None, 
         try:
             t = torch.as_tensor(value)
         except (TypeError, ValueError, RuntimeError) as exc:
-            raise TypeError(f"{name} must be a tensor or array of numbers, got {type(value).__name__}") from exc
+            raise TypeError(f"{name}: expected a tensor or array of numbers, got {type(value).__name__}") from exc
     if t.dtype == torch.bool or t.is_complex():
-        raise TypeError(f"{name} must be real-valued, got dtype {t.dtype}")
+        raise TypeError(f"{name}: expected a real-valued tensor, got dtype {t.dtype}")
     if dtype is not None:
         t = t.to(dtype=dtype)
     elif not t.is_floating_point():
@@ -72,16 +72,16 @@ def _check_int(value: Any, name: str, *, minimum: int = 1) -> int:
     if isinstance(value, Tensor) and value.ndim == 0 and not value.is_floating_point() and value.dtype != torch.bool:
         value = int(value)
     if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        raise TypeError(f"{name} must be an int, got {type(value).__name__}")
+        raise TypeError(f"{name}: expected an int, got {type(value).__name__}")
     value = int(value)
     if value < minimum:
-        raise ValueError(f"{name} must be >= {minimum}, got {value}")
+        raise ValueError(f"{name}: expected a value >= {minimum}, got {value}")
     return value
 
 
 def _check_finite(t: Tensor, name: str) -> None:
     if values_checked() and not bool(torch.isfinite(t).all()):
-        raise ValueError(f"{name} must be finite, got NaN or infinite values")
+        raise ValueError(f"{name}: expected finite values, got NaN or infinite values")
 
 
 class CameraModel:
@@ -133,7 +133,7 @@ class CameraModel:
         )
         if not bool((structural.abs() <= tol).all()):
             raise ValueError(
-                "intrinsics must be upper triangular [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+                "intrinsics: expected upper triangular [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
                 "(K[1, 0] = K[2, 0] = K[2, 1] = 0 and K[2, 2] = 1)"
             )
         fx, fy = K[..., 0, 0], K[..., 1, 1]

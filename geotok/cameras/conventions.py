@@ -49,12 +49,12 @@ def _flip(pose: PoseLike, name: str) -> PoseLike:
         return SE3.unchecked(pose.rotation * flip, pose.translation)  # R @ diag(f): scale columns
     if isinstance(pose, Tensor):
         if pose.ndim < 2 or pose.shape[-2:] != (4, 4):
-            raise ValueError(f"{name} must be an SE3 or a tensor of shape (..., 4, 4), got {tuple(pose.shape)}")
+            raise ValueError(f"{name}: expected an SE3 or a tensor of shape (..., 4, 4), got {tuple(pose.shape)}")
         if not pose.is_floating_point():
-            raise TypeError(f"{name} must be a floating-point tensor, got {pose.dtype}")
+            raise TypeError(f"{name}: expected a floating-point tensor, got {pose.dtype}")
         flip = torch.tensor(OPENGL_TO_OPENCV + (1.0,), dtype=pose.dtype, device=pose.device)
         return pose * flip  # T @ diag(f, 1): scale columns
-    raise TypeError(f"{name} must be an SE3 or a torch.Tensor of shape (..., 4, 4), got {type(pose).__name__}")
+    raise TypeError(f"{name}: expected an SE3 or a torch.Tensor of shape (..., 4, 4), got {type(pose).__name__}")
 
 
 def opengl_to_opencv_pose(pose: PoseLike) -> PoseLike:
@@ -82,5 +82,5 @@ opencv_to_mujoco_pose = opencv_to_opengl_pose
 def opengl_to_opencv_points(points: Tensor) -> Tensor:
     """Camera-frame points ``(..., 3)`` of an OpenGL camera expressed in the OpenCV camera frame (``(x, -y, -z)``)."""
     if not isinstance(points, Tensor) or points.ndim < 1 or points.shape[-1] != 3:
-        raise ValueError("points must be a tensor of shape (..., 3)")
+        raise ValueError("points: expected a tensor of shape (..., 3)")
     return points * torch.tensor(OPENGL_TO_OPENCV, dtype=points.dtype, device=points.device)

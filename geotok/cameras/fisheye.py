@@ -127,12 +127,12 @@ class FisheyeCamera(CameraModel):
         self._k = k.to(dtype).expand(batch + (4,))
         for name, value in (("bisection_steps", bisection_steps), ("newton_steps", newton_steps)):
             if isinstance(value, bool) or not isinstance(value, int) or value < 0:
-                raise ValueError(f"{name} must be a non-negative int, got {value!r}")
+                raise ValueError(f"{name}: expected a non-negative int, got {value!r}")
         self.bisection_steps = bisection_steps
         self.newton_steps = newton_steps
         validate = validate and values_checked()  # value checks are skipped while torch.compile traces
         if validate and not bool(torch.isfinite(self._k.detach()).all()):
-            raise ValueError("distortion must be finite, got NaN or infinite values")
+            raise ValueError("distortion: expected finite values, got NaN or infinite values")
         self._max_incidence = self._init_max_incidence(max_incidence, validate)
 
     # ------------------------------------------------------------------ domain

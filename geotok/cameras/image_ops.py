@@ -21,9 +21,9 @@ __all__ = ["crop_image", "center_crop", "random_crop", "resize_image", "flip_ima
 
 def _check_images(images: Any, camera: CameraModel) -> Tensor:
     if not isinstance(images, Tensor):
-        raise TypeError(f"images must be a torch.Tensor of shape (..., C, H, W), got {type(images).__name__}")
+        raise TypeError(f"images: expected a torch.Tensor of shape (..., C, H, W), got {type(images).__name__}")
     if not isinstance(camera, CameraModel):
-        raise TypeError(f"camera must be a geotok camera model, got {type(camera).__name__}")
+        raise TypeError(f"camera: expected a geotok camera model, got {type(camera).__name__}")
     if images.ndim < 3:
         raise ValueError(f"images must have shape (..., C, H, W), got {tuple(images.shape)}")
     if tuple(images.shape[-2:]) != (camera.height, camera.width):
@@ -119,7 +119,7 @@ def resize_image(
     if mode in ("bilinear", "bicubic"):
         kwargs = {"align_corners": False, "antialias": antialias}
     elif mode != "nearest-exact" and mode != "area":
-        raise ValueError(f"mode must be 'bilinear', 'bicubic', 'area' or 'nearest-exact' (consistent with the "
+        raise ValueError(f"mode: expected 'bilinear', 'bicubic', 'area' or 'nearest-exact' (consistent with the "
                          f"pixel-centre convention), got {mode!r}")
     y = F.interpolate(x, size=(new_height, new_width), mode=mode, **kwargs)
     if not dtype.is_floating_point:

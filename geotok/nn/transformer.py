@@ -17,6 +17,7 @@ import torch
 from torch import nn
 
 from geotok.features import FeatureType, as_feature_type
+from geotok.groups.validation import check_int
 from geotok.nn.attention import GTAKeyCache, GTAttention
 from geotok.nn.config import BlockConfig, as_block_config
 from geotok.nn.declared import DeclaredTypes
@@ -67,12 +68,6 @@ def _check_memory(memory: object, memory_type: FeatureType) -> None:
     if isinstance(memory, GTAKeyCache):
         return
     check_tokens(memory, "memory", memory_type)
-
-
-def _check_layers(num_layers: int) -> int:
-    if isinstance(num_layers, bool) or not isinstance(num_layers, int) or num_layers < 1:
-        raise ValueError(f"num_layers: expected a positive int, got {num_layers!r}")
-    return num_layers
 
 
 def _attention(query_type: FeatureType, key_type: FeatureType, config: BlockConfig) -> GTAttention:
@@ -160,9 +155,8 @@ class GeometricTransformerEncoder(DeclaredTypes, nn.Module):
         super().__init__()
         self.feature_type = ft = as_feature_type(feature_type, "feature_type")
         self.config = config = as_block_config(config)
-        self.layers = nn.ModuleList(
-            GeometricTransformerEncoderLayer(ft, config) for _ in range(_check_layers(num_layers))
-        )
+        num_layers = check_int(num_layers, "num_layers", minimum=1)
+        self.layers = nn.ModuleList(GeometricTransformerEncoderLayer(ft, config) for _ in range(num_layers))
         self.norm = GeometricLayerNorm(ft, eps=config.norm_eps) if final_norm else nn.Identity()
 
     def forward(self, tokens: GeometricTokens, *, causal: bool = False, causal_block: int = 1) -> GeometricTokens:
@@ -286,7 +280,7 @@ class GeometricTransformerDecoder(DeclaredTypes, nn.Module):
         self.causal = bool(causal)
         self.layers = nn.ModuleList(
             GeometricTransformerDecoderLayer(ft, self.memory_type, config, causal=causal)
-            for _ in range(_check_layers(num_layers))
+            for _ in range(check_int(num_layers, "num_layers", minimum=1))
         )
         self.norm = GeometricLayerNorm(ft, eps=config.norm_eps) if final_norm else nn.Identity()
 

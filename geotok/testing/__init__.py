@@ -8,6 +8,9 @@
 * :mod:`geotok.testing.tolerances`: the default tolerances per dtype.
 * :mod:`geotok.testing.sync`: :func:`count_host_syncs` / :func:`assert_no_host_sync`, the calls
   that would synchronise host and device during a forward pass.
+* :mod:`geotok.testing.reference_attention`: the unfused GTA attention written from the paper's
+  equations, the oracle the fused :func:`geotok.nn.functional.gta_multi_head_attention` is tested
+  against (slow; not for training).
 
 ``geotok.testing.strategies`` needs `hypothesis <https://hypothesis.readthedocs.io>`_; it is
 imported lazily, so the equivariance checks work without it.

@@ -51,7 +51,7 @@ def test_opengl_points():
 
 
 def test_bad_inputs():
-    with pytest.raises(ValueError, match=r"pose must be an SE3 or a tensor of shape \(\.\.\., 4, 4\)"):
+    with pytest.raises(ValueError, match=r"pose: expected an SE3 or a tensor of shape \(\.\.\., 4, 4\)"):
         opengl_to_opencv_pose(torch.zeros(3, 3))
     with pytest.raises(TypeError, match="pose"):
         opengl_to_opencv_pose(np.eye(4))

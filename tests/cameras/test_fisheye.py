@@ -239,7 +239,7 @@ def test_non_monotonic_distortion_is_rejected():
     "kwargs, match",
     [
         (dict(distortion=[0.1, 0.0, 0.0]), r"distortion must have shape \(\.\.\., 4\)"),
-        (dict(distortion=[float("nan"), 0.0, 0.0, 0.0]), "distortion must be finite"),
+        (dict(distortion=[float("nan"), 0.0, 0.0, 0.0]), "distortion: expected finite values"),
         (dict(distortion=None), "distortion .* is required"),
         (dict(distortion=[0.0] * 4, max_incidence=4.0), r"max_incidence must lie in \(0, pi\]"),
         (dict(distortion=[0.0] * 4, max_incidence=-1.0), r"max_incidence must lie in \(0, pi\]"),

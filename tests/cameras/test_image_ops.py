@@ -165,11 +165,11 @@ def test_crop_validation():
     cam = cameras()[0]
     with pytest.raises(ValueError, match="top must lie in"):
         cam.crop(30, 0, 80, 80)
-    with pytest.raises(ValueError, match="left must"):
+    with pytest.raises(ValueError, match="left: expected"):
         cam.crop(0, -1, 80, 80)
     with pytest.raises(ValueError, match="larger than the image"):
         cam.crop(0, 0, 200, 80)
-    with pytest.raises(TypeError, match="height must be an int"):
+    with pytest.raises(TypeError, match="height: expected an int"):
         cam.crop(0, 0, 80.5, 80)
     with pytest.raises(ValueError, match="non-integer"):
         cam.crop(torch.tensor([0.5]), 0, 80, 80)

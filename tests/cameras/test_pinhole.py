@@ -226,7 +226,7 @@ def test_factory():
     eq = camera_from_parameters("equidistant", K, None, 84, 84)
     assert isinstance(eq, EquidistantCamera) and eq.model == "equidistant"
     assert set(CAMERA_MODELS) == {"pinhole", "fisheye", "equidistant"}
-    with pytest.raises(ValueError, match="model must be one of"):
+    with pytest.raises(ValueError, match="model: expected one of"):
         camera_from_parameters("orthographic", K, None, 84, 84)
     with pytest.raises(ValueError, match="distortion"):
         camera_from_parameters("pinhole", K, np.array([0.1, 0.0, 0.0, 0.0]), 84, 84)
