@@ -23,6 +23,7 @@ from typing import Any, Callable, Protocol, runtime_checkable
 
 import numpy as np
 
+from geotok.cameras import CAMERA_MODELS
 from geotok.groups import SE3
 
 __all__ = [
@@ -39,9 +40,6 @@ __all__ = [
     "pose_from_matrix",
     "pose_to_matrix",
 ]
-
-CAMERA_MODELS = ("pinhole", "fisheye")
-
 
 def pose_from_matrix(matrix: Any, *, name: str = "matrix") -> SE3:
     """A float64 :class:`SE3` of shape ``()`` from a homogeneous ``(4, 4)`` array (validated)."""
@@ -188,7 +186,7 @@ class CameraFrame:
         if np.shape(self.extrinsics) != (4, 4):
             raise ValueError(f"extrinsics must be (4, 4), got {np.shape(self.extrinsics)}")
         if self.model not in CAMERA_MODELS:
-            raise ValueError(f"model must be one of {CAMERA_MODELS}, got {self.model!r}")
+            raise ValueError(f"model: expected one of {sorted(CAMERA_MODELS)} (geotok.cameras), got {self.model!r}")
         if self.model == "fisheye" and (self.distortion is None or np.shape(self.distortion) != (4,)):
             raise ValueError(f"a fisheye frame needs distortion (4,) k1..k4, got {self.distortion!r}")
 
@@ -208,7 +206,7 @@ class CameraFrame:
         }
 
     def camera_model(self) -> Any:
-        """The frame's camera as a :mod:`geotok.cameras` model (``PinholeCamera`` or ``FisheyeCamera``)."""
+        """The frame's camera as a :mod:`geotok.cameras` model (the class its ``model`` names)."""
         from geotok.cameras import camera_from_parameters
 
         w, h = self.image_size
