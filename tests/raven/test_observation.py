@@ -23,7 +23,7 @@ from geotok.testing import left_multiply_poses
 
 from raven.observation import ArmState, CameraView, Observation, ObservationProcessor, pose_from_pos_quat_wxyz
 from raven.policy import RavenPolicy
-from test_model_equivariance import IMAGE, g_elements, make_model, move_world, random_obs, tiny_config
+from test_model_equivariance import IMAGE, _random_actions, g_elements, make_model, move_world, random_obs, tiny_config
 
 
 @pytest.fixture(autouse=True, scope="module")
@@ -55,6 +55,29 @@ def test_forward_pass_makes_no_host_sync():
     for arm, fields in model.predict_absolute(obs, noise=noise).items():
         for k, v in fields.items():
             torch.testing.assert_close(absolute[arm][k], v, rtol=0, atol=0)
+
+
+def test_training_loss_makes_no_host_sync_on_a_prepared_batch():
+    """The training loop checks and types the batch on the host (``RavenModel.prepare_batch``, called by
+    ``raven.training``); the loss on it (k draws per observation, padded steps masked) then reads no tensor value
+    back, and equals the loss on the dict."""
+    cfg = tiny_config(2)
+    cfg.flow.samples_per_observation, cfg.flow.mask_padded_actions = 3, True
+    model = make_model(cfg)
+    batch = {"obs": random_obs(cfg, batch=2, seed=5), "action": _random_actions(cfg, 2, 6)}
+    batch["action_is_pad"] = torch.zeros(2, cfg.model.horizon, dtype=torch.bool)
+    batch["action_is_pad"][1, -3:] = True
+    prepared = model.prepare_batch(batch)
+    typed = assert_no_host_sync(model.compute_loss, prepared, generator=torch.Generator().manual_seed(1))
+    plain = model.compute_loss(batch, generator=torch.Generator().manual_seed(1))
+    for key in ("loss", "loss_translation", "loss_rotation", "loss_gripper"):
+        torch.testing.assert_close(typed[key], plain[key], rtol=0, atol=0)
+    bad = {**batch, "action": {**batch["action"]}}
+    arm = cfg.model.robots[0]
+    bad["action"][arm] = {**bad["action"][arm], "target_pos": bad["action"][arm]["target_pos"].clone()}
+    bad["action"][arm]["target_pos"][0, 0, 0] = float("nan")
+    with pytest.raises(ValueError, match="position"):  # refused where it enters
+        model.prepare_batch(bad)
 
 
 def test_policy_prepares_the_history_once_on_the_host():

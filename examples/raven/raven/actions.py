@@ -47,7 +47,7 @@ def _check_last(x: Tensor, n: int, name: str) -> None:
 
 
 def absolute_to_relative(
-    eef_pose: SE3, target_pos: Tensor, target_quat_wxyz: Tensor, gripper: Tensor
+    eef_pose: SE3, target_pos: Tensor, target_quat_wxyz: Tensor, gripper: Tensor, *, validate: bool = True
 ) -> Tensor:
     """Absolute world-frame targets -> end-effector-relative 10-vectors.
 
@@ -56,6 +56,8 @@ def absolute_to_relative(
         target_pos: ``(..., K, 3)`` target positions (world).
         target_quat_wxyz: ``(..., K, 4)`` target orientations (unit quaternions, w first).
         gripper: ``(..., K, 1)`` gripper commands.
+        validate: check the targets' values (finite positions, unit quaternions); ``False`` for targets
+            checked where they entered (no value is read back on the host then).
 
     Returns:
         ``(..., K, 10)``: translation (3), 6D rotation (6), gripper (1) of ``P_t^{-1} T_target[k]``.
@@ -65,7 +67,7 @@ def absolute_to_relative(
     _check_last(target_pos, 3, "target_pos")
     _check_last(target_quat_wxyz, 4, "target_quat_wxyz")
     _check_last(gripper, 1, "gripper")
-    targets = SE3.from_pos_quat_wxyz(target_pos, target_quat_wxyz)
+    targets = SE3.from_pos_quat_wxyz(target_pos, target_quat_wxyz, validate=validate)
     rel = eef_pose.unsqueeze(-1).inverse() @ targets
     return torch.cat([rel.translation, matrix_to_rot6d(rel.rotation), gripper.to(rel.translation.dtype)], -1)
 

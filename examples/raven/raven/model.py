@@ -108,15 +108,29 @@ class RavenModel(nn.Module):
         states = [self.normalizer.normalize_gripper_state(a, obs.arms[r].gripper) for a, r in enumerate(self.robots)]
         return self.encoder(obs, states)
 
-    def relative_actions(self, obs: Mapping[str, Any] | Observation, action: Mapping[str, Any]) -> Tensor:
-        """Absolute targets of a batch -> relative actions ``(B, A, Ta, 10)`` (not normalized)."""
+    def relative_actions(
+        self, obs: Mapping[str, Any] | Observation, action: Mapping[str, Any], *, validate: bool = True
+    ) -> Tensor:
+        """Absolute targets of a batch -> relative actions ``(B, A, Ta, 10)`` (not normalized); ``validate=False``
+        for targets checked where they entered (:meth:`prepare_batch`)."""
         pose = self.current_eef_pose(obs)
         rel = []
         for a, r in enumerate(self.robots):
             act = action[r]
             q = unit_quat_wxyz(act["target_quat_wxyz"].to(self.dtype))
-            rel.append(absolute_to_relative(pose[:, a], act["target_pos"].to(self.dtype), q, act["gripper"].to(self.dtype)))
+            rel.append(absolute_to_relative(pose[:, a], act["target_pos"].to(self.dtype), q,
+                                            act["gripper"].to(self.dtype), validate=validate))
         return torch.stack(rel, 1)
+
+    def prepare_batch(self, batch: Mapping[str, Any]) -> dict[str, Any]:
+        """A training batch checked once and typed, where it enters (on the host, before the device copy): the
+        observation through :meth:`prepare_observation`, every arm's targets checked (finite positions, unit
+        quaternions after renormalization). :meth:`compute_loss` trusts a batch whose ``"obs"`` is an
+        :class:`~raven.observation.Observation` and then reads no tensor value back on the host."""
+        for r in self.robots:
+            act = batch["action"][r]
+            SE3.from_pos_quat_wxyz(act["target_pos"].to(self.dtype), unit_quat_wxyz(act["target_quat_wxyz"].to(self.dtype)))
+        return {**batch, "obs": self.prepare_observation(batch["obs"])}
 
     # -- training ----------------------------------------------------------------------------------
     def compute_loss(self, batch: Mapping[str, Any], generator: torch.Generator | None = None) -> dict[str, Tensor]:
@@ -126,8 +140,9 @@ class RavenModel(nn.Module):
             ``{"loss", "loss_translation", "loss_rotation", "loss_gripper"}`` (scalars); ``loss`` is
             the weighted sum that is optimised.
         """
+        prepared = isinstance(batch["obs"], Observation)  # by prepare_batch: observation and targets checked
         obs = self.prepare_observation(batch["obs"])  # validated once; typed values below
-        x1 = self.normalizer.normalize_actions(self.relative_actions(obs, batch["action"]))
+        x1 = self.normalizer.normalize_actions(self.relative_actions(obs, batch["action"], validate=not prepared))
         scene = self.encode(obs)
         pose = self.current_eef_pose(obs)
         k = self.config.flow.samples_per_observation

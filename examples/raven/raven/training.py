@@ -35,6 +35,7 @@ from torch.utils.data import DataLoader, Dataset, DistributedSampler, Sampler
 from raven.atomic import atomic_write_bytes
 from raven.checkpoint import list_checkpoints, save_model, write_checkpoint_dir
 from raven.config import Config
+from raven.observation import Observation
 
 __all__ = [
     "EMA",
@@ -119,11 +120,14 @@ def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup_steps: int, tota
 
 
 def move_to(batch: Any, device: torch.device, dtype: torch.dtype | None = None) -> Any:
-    """Move a nested dict/list of tensors to ``device`` (floating tensors also to ``dtype``)."""
+    """Move a nested dict/list of tensors to ``device`` (floating tensors also to ``dtype``); typed values with a
+    ``to(device, dtype)`` method (:class:`raven.observation.Observation`) move themselves."""
     if isinstance(batch, Tensor):
         if dtype is not None and batch.dtype.is_floating_point:
             return batch.to(device=device, dtype=dtype, non_blocking=True)
         return batch.to(device, non_blocking=True)
+    if isinstance(batch, Observation):
+        return batch.to(device, dtype)
     if isinstance(batch, Mapping):
         return {k: move_to(v, device, dtype) for k, v in batch.items()}
     if isinstance(batch, (list, tuple)):
@@ -514,6 +518,9 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         loader_gen = torch.Generator().manual_seed(tc.seed + 1000 * epoch + info.rank)
         loader = DataLoader(train_set, sampler=sampler, generator=loader_gen, **loader_kwargs)
         for batch in loader:
+            # checked and typed once, on the host: the forward pass then reads no tensor value back
+            prepare = getattr(model, "prepare_batch", None)
+            batch = prepare(batch) if prepare is not None else batch
             losses = net(move_to(batch, device))
             guard.update(losses["loss"], step + 1, batch)
             optimizer.zero_grad(set_to_none=True)

@@ -54,6 +54,12 @@ class PolicyModel(nn.Module):
         :class:`raven.data.SequenceDataset` (``dataset.low_dim_arrays()`` gives every low-dimensional stream)."""
         raise NotImplementedError
 
+    def prepare_batch(self, batch: Mapping[str, Any]) -> Mapping[str, Any]:
+        """A training batch as :meth:`compute_loss` takes it, checked and typed where it enters (the training loop
+        calls it on the host, before the device copy). This default passes the batch through; RAVEN's network
+        types the observation and checks the targets once (:meth:`raven.model.RavenModel.prepare_batch`)."""
+        return batch
+
     def prepare_observation(self, obs: Mapping[str, Any]) -> Any:
         """The observation batch as :meth:`predict_absolute` takes it, built where the data enters (on the host):
         :class:`raven.policy.RavenPolicy` calls it once per prediction before moving the batch to the device. This
