@@ -49,7 +49,7 @@ __all__ = [
 META_FILE = "meta.json"
 #: the folder of the episode files
 EPISODE_DIR = "episodes"
-#: name of an episode file: ``episode_`` and its index, at least six digits
+#: the pattern of an episode file's name (``episode_`` and its index, at least six digits)
 EPISODE_PATTERN = re.compile(r"^episode_(\d{6,})\.h5$")
 #: datasets of ``robots/<name>/``
 ROBOT_FIELDS = ("eef_pos", "eef_quat_wxyz", "gripper")
