@@ -31,6 +31,7 @@ from torch import Tensor, nn
 from geotok.features import FeatureType, as_feature_type
 from geotok.interop import require
 from geotok.interop.world import WorldFrame, from_world, to_world
+from geotok.nn.declared import DeclaredTypes
 from geotok.tokens import GeometricTokens
 
 __all__ = ["irreps_from_feature_type", "feature_type_from_irreps", "tokens_to_e3nn", "tokens_from_e3nn", "E3nnTokenLayer"]
@@ -110,7 +111,7 @@ def tokens_from_e3nn(x: Tensor, frame: WorldFrame, feature_type: FeatureType | s
     return from_world(x, frame, feature_type)
 
 
-class E3nnTokenLayer(nn.Module):
+class E3nnTokenLayer(DeclaredTypes, nn.Module):
     """An e3nn module applied to geometric tokens, token by token, in the world frame.
 
     ``forward(tokens)`` moves the features to the world (points relative to the mean origin of the
@@ -132,6 +133,9 @@ class E3nnTokenLayer(nn.Module):
             irreps of the types.
     """
 
+    input_type_attributes = ("input_type",)  # for geotok.testing.assert_equivariant (DeclaredTypes)
+    output_type_attribute = "output_type"
+
     def __init__(
         self, module: nn.Module, input_type: FeatureType | str, output_type: FeatureType | str, *, pass_positions: bool = False
     ) -> None:
@@ -147,16 +151,6 @@ class E3nnTokenLayer(nn.Module):
                 want = irreps_from_feature_type(ft)
                 if o3.Irreps(declared).simplify() != want.simplify():
                     raise ValueError(f"module.{attr}: expected {want} (from {ft!r}), got {o3.Irreps(declared)}")
-
-    @property
-    def input_types(self) -> tuple[FeatureType]:
-        """Declared input types (see :func:`geotok.testing.assert_equivariant`)."""
-        return (self.input_type,)
-
-    @property
-    def output_types(self) -> FeatureType:
-        """Declared output type."""
-        return self.output_type
 
     def forward(self, tokens: GeometricTokens) -> GeometricTokens:
         if not isinstance(tokens, GeometricTokens) or tokens.feature_type != self.input_type:

@@ -47,6 +47,7 @@ from geotok.groups.reps import wigner_d
 __all__ = [
     "HeadTypeLike",
     "folded_width",
+    "per_head_distance_scale",
     "masked_mean_translation",
     "causal_visibility",
     "visible_rows",
@@ -88,7 +89,8 @@ def _round8(n: int) -> int:
     return max(8, -(-n // 8) * 8)
 
 
-def _gamma(distance_scale: Tensor | float, heads: int, like: Tensor) -> Tensor:
+def per_head_distance_scale(distance_scale: Tensor | float, heads: int, like: Tensor) -> Tensor:
+    """``distance_scale`` (a scalar or ``(H,)``) as an ``(H,)`` tensor of ``like``'s dtype and device."""
     gamma = torch.as_tensor(distance_scale, dtype=like.dtype, device=like.device)
     if gamma.dim() == 0:
         gamma = gamma.expand(heads)
@@ -544,7 +546,7 @@ def gta_multi_head_attention(
     distance = point_similarity == "distance" and head_type.points > 0
     width = folded_width(head_type, point_similarity)
     p_kind = _point_block(blocks)
-    gamma = _gamma(distance_scale, heads, query_features) if distance else None
+    gamma = per_head_distance_scale(distance_scale, heads, query_features) if distance else None
     self_attn = key_features is None and folded_keys is None
 
     if self_attn:

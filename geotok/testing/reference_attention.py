@@ -42,6 +42,7 @@ from geotok.nn.functional import (
     attention_mask,
     folded_width,
     masked_mean_translation,
+    per_head_distance_scale,
     visible_rows,
 )
 
@@ -76,15 +77,6 @@ def _to_world(x: Tensor, rotation: Tensor, translation: Tensor, head_type: Featu
     return rep.apply_inverse(g, x) if inverse else rep.apply(g, x)
 
 
-def _per_head_gamma(distance_scale: Tensor | float, heads: int, like: Tensor) -> Tensor:
-    gamma = torch.as_tensor(distance_scale, dtype=like.dtype, device=like.device)
-    if gamma.dim() == 0:
-        gamma = gamma.expand(heads)
-    if gamma.shape != (heads,):
-        raise ValueError(f"distance_scale: expected a scalar or shape ({heads},), got {tuple(gamma.shape)}")
-    return gamma
-
-
 def pad_last(x: Tensor, width: int) -> Tensor:
     """Zero-pad the last dimension of ``x`` to ``width`` (no copy when it already has it)."""
     extra = width - x.shape[-1]
@@ -113,7 +105,7 @@ def fold_query(
         width = folded_width(ft, point_similarity)
     if point_similarity == "distance" and ft.points:
         a, b = ft.point_slice.start, ft.point_slice.stop
-        gamma = _per_head_gamma(distance_scale, heads, q_global)[:, None]  # (H, 1)
+        gamma = per_head_distance_scale(distance_scale, heads, q_global)[:, None]  # (H, 1)
         extra = (-gamma).expand(*q_global.shape[:-1], 1)
         q_global = torch.cat([q_global[..., :a], q_global[..., a:b] * (2.0 * gamma), q_global[..., b:], extra], dim=-1)
     return pad_last(q_global, width)
@@ -230,7 +222,7 @@ def gta_attention(
 
     # 2. fold the distance term, pad, one SDPA call
     width = folded_width(ft, point_similarity)
-    gamma = _per_head_gamma(distance_scale, heads, q_g)
+    gamma = per_head_distance_scale(distance_scale, heads, q_g)
     qf = fold_query(q_g, ft, point_similarity=point_similarity, distance_scale=gamma, width=width)
     kf = fold_key(k_g, ft, point_similarity=point_similarity, width=width)
     vf = pad_last(v_g, width)

@@ -18,6 +18,7 @@ from scipy.spatial.transform import Rotation
 from raven.real.control_loop import ControlLoop
 from raven.real.protocols import ArmState, CameraFrame, TeleopCommand
 from raven.real.safety import SafetyFilter, SafetyLimits
+from tiny_models import shrink_raven
 
 pytestmark = pytest.mark.sim
 
@@ -402,11 +403,7 @@ def tiny_checkpoint(tmp_path_factory, sim):
     cfg.model.camera_models = ("pinhole",) * len(sim.camera_names)
     cfg.model.robots = ("robot0",)
     cfg.model.gripper_dims = (int(np.asarray(obs["robots"]["robot0"]["gripper"]).shape[0]),)
-    cfg.model.crop_size = 56
-    cfg.model.backbone_widths = (8, 8, 16, 16)
-    cfg.model.feature_type = "8s+8v+8p"
-    cfg.model.num_heads = 2
-    cfg.flow.num_steps = 2
+    shrink_raven(cfg)
     torch.manual_seed(0)
     model = RavenModel(cfg)
     path = tmp_path_factory.mktemp("ckpt")

@@ -21,6 +21,7 @@ from raven.export import ExportError, OnnxRavenModel, export_onnx, load_onnx_pol
 from raven.model import RavenModel, fit_normalizer  # noqa: E402
 from raven.synthetic import write_synthetic_dataset  # noqa: E402
 from raven.training import describe_dataset  # noqa: E402
+from tiny_models import TINY_CROP, shrink_raven  # noqa: E402
 
 
 def _history(sample: dict) -> dict:
@@ -36,14 +37,10 @@ def _history(sample: dict) -> dict:
 def tiny(tmp_path_factory):
     root = tmp_path_factory.mktemp("export")
     cfg = preset("cpu-small")
-    data = SequenceDataset(write_synthetic_dataset(root / "reach", episodes=1, steps=12, seed=0), crop=56, train=False,
+    data = SequenceDataset(write_synthetic_dataset(root / "reach", episodes=1, steps=12, seed=0), crop=TINY_CROP, train=False,
                            obs_steps=cfg.model.n_obs_steps)
     describe_dataset(cfg, data)
-    cfg.model.crop_size = 56
-    cfg.model.backbone_widths = (8, 8, 16, 16)
-    cfg.model.feature_type = "8s+8v+8p"
-    cfg.model.num_heads = 2
-    cfg.flow.num_steps = 2
+    shrink_raven(cfg)
     torch.manual_seed(0)
     model = RavenModel(cfg)
     fit_normalizer(model, data)

@@ -14,12 +14,7 @@ from torch import nn
 from raven.flow import FlowMatching, action_loss_weights, time_schedule, weighted_action_loss
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/raven/conftest.py
 
 
 # -- convention ---------------------------------------------------------------------------------
@@ -143,7 +138,7 @@ class VelocityMLP(nn.Module):
 
 
 @pytest.fixture(scope="module")
-def trained_velocity(_one_thread):
+def trained_velocity(one_thread):
     """A velocity MLP trained by flow matching on the mixture (2500 Adam steps, ~10 s)."""
     torch.manual_seed(0)
     g = torch.Generator().manual_seed(0)

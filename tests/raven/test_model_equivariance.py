@@ -30,13 +30,7 @@ from raven.sim.world_frame import transform_action, transform_observation
 IMAGE = 36  # small images: 3 x 3 feature cells per camera
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """Tiny networks: one intra-op thread avoids oversubscribing the shared 2-core CI machine."""
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/raven/conftest.py
 
 
 def tiny_config(num_arms: int = 1, cameras=("front", "wrist"), models=("pinhole", "fisheye")):

@@ -26,12 +26,7 @@ from raven.policy import RavenPolicy
 from test_model_equivariance import IMAGE, _random_actions, g_elements, make_model, move_world, random_obs, tiny_config
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_thread")  # tests/raven/conftest.py
 
 
 def processor_for(cfg) -> ObservationProcessor:
@@ -76,7 +71,7 @@ def test_training_loss_makes_no_host_sync_on_a_prepared_batch():
     arm = cfg.model.robots[0]
     bad["action"][arm] = {**bad["action"][arm], "target_pos": bad["action"][arm]["target_pos"].clone()}
     bad["action"][arm]["target_pos"][0, 0, 0] = float("nan")
-    with pytest.raises(ValueError, match="position"):  # refused where it enters
+    with pytest.raises(ValueError, match=rf"action\['{arm}'\]\.target_pos"):  # refused where it enters, by name
         model.prepare_batch(bad)
 
 

@@ -359,9 +359,9 @@ def test_calibration_fails_clearly_without_boards(board):
     with pytest.raises(CalibrationError, match="found in 0 of 5 images; at least 4"):
         calibrate_intrinsics(blank, PATTERN, SQUARE)
     assert detect_checkerboard(blank[0], PATTERN) is None
-    with pytest.raises(ValueError, match="pattern_size must be"):
+    with pytest.raises(ValueError, match="pattern_size: expected"):
         calibrate_intrinsics(blank, (8,), SQUARE)
-    with pytest.raises(ValueError, match="model must be"):
+    with pytest.raises(ValueError, match="model: expected one of"):
         calibrate_intrinsics(blank, PATTERN, SQUARE, model="orthographic")
 
 
@@ -431,9 +431,9 @@ def test_hand_eye_with_noise_and_se3_inputs():
     est = calibrate_hand_eye([SE3.from_matrix(torch.from_numpy(g)) for g in tcp], target)
     angle = np.linalg.norm(Rotation.from_matrix(est[:3, :3].T @ x[:3, :3]).as_rotvec())
     assert angle < 5e-3 and np.linalg.norm(est[:3, 3] - x[:3, 3]) < 5e-3
-    with pytest.raises(ValueError, match="same length >= 3"):
+    with pytest.raises(ValueError, match=r"same number \(>= 3\) of captures"):
         calibrate_hand_eye(tcp[:2], target[:2])
-    with pytest.raises(ValueError, match="method must be one of"):
+    with pytest.raises(ValueError, match="method: expected one of"):
         calibrate_hand_eye(tcp, target, method="magic")
     with pytest.raises(CalibrationError, match=r"tcp_to_base\[0\]: the rotation block"):
         calibrate_hand_eye([np.array(R_BAD)] + tcp[1:], target)

@@ -20,12 +20,14 @@ from torch import Tensor
 
 from geotok.groups import SE3
 from geotok.groups import matrix_to_rot6d, rot6d_to_matrix
+from geotok.groups.validation import check_finite, check_shape, check_tensor, check_unit_quaternion
 
 __all__ = [
     "ACTION_DIM",
     "TRANSLATION",
     "ROTATION",
     "GRIPPER",
+    "check_targets",
     "absolute_to_relative",
     "relative_to_absolute",
     "relative_to_poses",
@@ -44,6 +46,20 @@ def _check_last(x: Tensor, n: int, name: str) -> None:
         raise TypeError(f"{name}: expected a torch.Tensor, got {type(x).__name__}")
     if x.ndim < 1 or x.shape[-1] != n:
         raise ValueError(f"{name}: expected shape (..., {n}), got {tuple(x.shape)}")
+
+
+def check_targets(target_pos: Tensor, target_quat_wxyz: Tensor, name: str = "action") -> None:
+    """Checks an arm's demonstrated targets where they enter: positions ``(..., 3)`` finite, quaternions
+    ``(..., 4)`` of unit norm (renormalize stored ones first, :func:`raven.observation.unit_quat_wxyz`).
+
+    Raises:
+        TypeError, ValueError: naming ``{name}.target_pos`` or ``{name}.target_quat_wxyz``.
+    """
+    check_tensor(target_pos, f"{name}.target_pos")
+    check_shape(target_pos, f"{name}.target_pos", (3,))
+    check_finite(target_pos, f"{name}.target_pos")
+    check_tensor(target_quat_wxyz, f"{name}.target_quat_wxyz")
+    check_unit_quaternion(target_quat_wxyz, f"{name}.target_quat_wxyz")
 
 
 def absolute_to_relative(

@@ -25,6 +25,7 @@ import numpy as np
 from .calibration import CalibrationError, CameraCalibration, check_transform, now_timestamp
 
 __all__ = [
+    "CALIBRATION_MODELS",
     "IntrinsicsResult",
     "Undistorter",
     "board_pose",
@@ -38,6 +39,9 @@ __all__ = [
     "fixed_camera_extrinsics",
     "make_charuco_board",
 ]
+
+#: The camera models OpenCV calibrates here (``cv2.calibrateCamera``, ``cv2.fisheye.calibrate``).
+CALIBRATION_MODELS = ("pinhole", "fisheye")
 
 
 class Undistorter:
@@ -122,12 +126,12 @@ def _gray(image: np.ndarray) -> np.ndarray:
 
     img = np.asarray(image)
     if img.dtype != np.uint8:
-        raise ValueError(f"images must be uint8, got {img.dtype}")
+        raise ValueError(f"images: expected uint8 images, got {img.dtype}")
     if img.ndim == 3 and img.shape[2] == 3:
         return cv2.cvtColor(img, cv2.COLOR_RGB2GRAY)
     if img.ndim == 2:
         return img
-    raise ValueError(f"images must be (H, W) or (H, W, 3), got shape {img.shape}")
+    raise ValueError(f"images: expected (H, W) or (H, W, 3) images, got shape {img.shape}")
 
 
 def _pattern(pattern_size: Any) -> tuple[int, int]:
@@ -136,7 +140,7 @@ def _pattern(pattern_size: Any) -> tuple[int, int]:
         or len(pattern_size) != 2
         or not all(isinstance(v, int) and v >= 2 for v in pattern_size)
     ):
-        raise ValueError(f"pattern_size must be (columns, rows) of inner corners, each >= 2, got {pattern_size!r}")
+        raise ValueError(f"pattern_size: expected (columns, rows) of inner corners, each >= 2, got {pattern_size!r}")
     return int(pattern_size[0]), int(pattern_size[1])
 
 
@@ -152,7 +156,7 @@ def checkerboard_points(pattern_size: tuple[int, int], square_size: float) -> np
     """
     cols, rows = _pattern(pattern_size)
     if not (isinstance(square_size, (int, float)) and square_size > 0):
-        raise ValueError(f"square_size must be a positive number of metres, got {square_size!r}")
+        raise ValueError(f"square_size: expected a positive number of metres, got {square_size!r}")
     grid = np.zeros((rows * cols, 3), np.float64)
     grid[:, :2] = np.mgrid[0:cols, 0:rows].T.reshape(-1, 2) * float(square_size)
     return grid
@@ -180,6 +184,22 @@ def _rt_to_matrix(rvec: np.ndarray, tvec: np.ndarray) -> np.ndarray:
     m[:3, :3] = cv2.Rodrigues(np.asarray(rvec, dtype=np.float64).reshape(3))[0]
     m[:3, 3] = np.asarray(tvec, dtype=np.float64).reshape(3)
     return m
+
+
+def _check_model(model: str) -> None:
+    if model not in CALIBRATION_MODELS:
+        raise ValueError(f"model: expected one of {list(CALIBRATION_MODELS)}, got {model!r}")
+
+
+def _check_images(images: Sequence[np.ndarray], model: str) -> tuple[int, int]:
+    """Checks the arguments every intrinsics calibration takes; returns the images' common ``(width, height)``."""
+    _check_model(model)
+    if len(images) == 0:
+        raise ValueError("images: expected a non-empty sequence of images, got an empty one")
+    sizes = {(int(np.shape(im)[1]), int(np.shape(im)[0])) for im in images}
+    if len(sizes) != 1:
+        raise CalibrationError(f"images: expected images of one size, got {sorted(sizes)}")
+    return sizes.pop()
 
 
 def _calibrate(
@@ -210,7 +230,7 @@ def _calibrate(
         )
         dist = np.asarray(dist, dtype=np.float64).reshape(-1)
     else:
-        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
+        raise ValueError(f"model: expected one of {list(CALIBRATION_MODELS)}, got {model!r}")
     poses = [_rt_to_matrix(r, t) for r, t in zip(rvecs, tvecs)]
     return float(rms), np.asarray(k, dtype=np.float64), dist, poses
 
@@ -236,14 +256,7 @@ def calibrate_intrinsics(
     Raises:
         CalibrationError: too few boards were found, or the images differ in size.
     """
-    if model not in ("pinhole", "fisheye"):
-        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
-    if len(images) == 0:
-        raise ValueError("images must be a non-empty sequence of images")
-    sizes = {(int(np.shape(im)[1]), int(np.shape(im)[0])) for im in images}
-    if len(sizes) != 1:
-        raise CalibrationError(f"images: all images must have one size, got {sorted(sizes)}")
-    image_size = sizes.pop()
+    image_size = _check_images(images, model)
     obj = checkerboard_points(pattern_size, square_size)
     object_points, image_points, used = [], [], []
     for i, im in enumerate(images):
@@ -280,9 +293,9 @@ def make_charuco_board(
     if not hasattr(cv2, "aruco") or not hasattr(cv2.aruco, "CharucoBoard"):
         raise RuntimeError("ChArUco boards need OpenCV >= 4.7 with the aruco module (opencv-contrib or opencv>=4.7)")
     if not 0 < marker_length < square_length:
-        raise ValueError(f"marker_length must be in (0, square_length={square_length}), got {marker_length}")
+        raise ValueError(f"marker_length: expected a length in (0, square_length={square_length}), got {marker_length}")
     if not hasattr(cv2.aruco, dictionary):
-        raise ValueError(f"dictionary {dictionary!r} is not a predefined cv2.aruco dictionary")
+        raise ValueError(f"dictionary: expected the name of a predefined cv2.aruco dictionary, got {dictionary!r}")
     d = cv2.aruco.getPredefinedDictionary(getattr(cv2.aruco, dictionary))
     return cv2.aruco.CharucoBoard(tuple(squares), float(square_length), float(marker_length), d)
 
@@ -304,14 +317,7 @@ def calibrate_intrinsics_charuco(
     images: Sequence[np.ndarray], board: Any, *, model: str = "pinhole", min_views: int = 4
 ) -> IntrinsicsResult:
     """Like :func:`calibrate_intrinsics`, from images of a ChArUco board (partly visible boards still count)."""
-    if model not in ("pinhole", "fisheye"):
-        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
-    if len(images) == 0:
-        raise ValueError("images must be a non-empty sequence of images")
-    sizes = {(int(np.shape(im)[1]), int(np.shape(im)[0])) for im in images}
-    if len(sizes) != 1:
-        raise CalibrationError(f"images: all images must have one size, got {sorted(sizes)}")
-    image_size = sizes.pop()
+    image_size = _check_images(images, model)
     object_points, image_points, used = [], [], []
     for i, im in enumerate(images):
         found = detect_charuco(im, board)
@@ -350,7 +356,9 @@ def board_pose(
     obj = np.asarray(object_points, np.float64).reshape(-1, 3)
     img = np.asarray(image_points, np.float64).reshape(-1, 2)
     if obj.shape[0] != img.shape[0] or obj.shape[0] < 4:
-        raise ValueError(f"object_points and image_points must be N >= 4 matching points, got {obj.shape}, {img.shape}")
+        raise ValueError(
+            f"object_points, image_points: expected N >= 4 matching points, got {obj.shape} and {img.shape}"
+        )
     k = np.asarray(intrinsics, np.float64)
     dist = np.zeros(0) if distortion is None else np.asarray(distortion, np.float64).reshape(-1)
     if model == "fisheye":
@@ -359,7 +367,7 @@ def board_pose(
     elif model == "pinhole":
         ok, rvec, tvec = cv2.solvePnP(obj, img, k, dist if dist.size else None, flags=cv2.SOLVEPNP_ITERATIVE)
     else:
-        raise ValueError(f"model must be 'pinhole' or 'fisheye', got {model!r}")
+        raise ValueError(f"model: expected one of {list(CALIBRATION_MODELS)}, got {model!r}")
     if not ok:
         raise CalibrationError("board_pose: cv2.solvePnP did not converge")
     return _rt_to_matrix(rvec, tvec)
@@ -378,11 +386,22 @@ def _transforms(values: Sequence[Any], name: str) -> list[np.ndarray]:
     return out
 
 
+def _capture_pairs(tcp_to_base: Sequence[Any], target_to_camera: Sequence[Any]) -> tuple[list[np.ndarray], list[np.ndarray]]:
+    """The hand-eye captures as checked (4, 4) arrays, the same number (at least 3) of each."""
+    a = _transforms(tcp_to_base, "tcp_to_base")
+    b = _transforms(target_to_camera, "target_to_camera")
+    if len(a) != len(b) or len(a) < 3:
+        raise ValueError(
+            f"tcp_to_base, target_to_camera: expected the same number (>= 3) of captures, got {len(a)} and {len(b)}"
+        )
+    return a, b
+
+
 def _hand_eye(a_list: list[np.ndarray], b_list: list[np.ndarray], method: str) -> np.ndarray:
     import cv2
 
     if method not in _HAND_EYE_METHODS:
-        raise ValueError(f"method must be one of {sorted(_HAND_EYE_METHODS)}, got {method!r}")
+        raise ValueError(f"method: expected one of {sorted(_HAND_EYE_METHODS)}, got {method!r}")
     r, t = cv2.calibrateHandEye(
         [a[:3, :3] for a in a_list],
         [a[:3, 3].reshape(3, 1) for a in a_list],
@@ -412,12 +431,7 @@ def calibrate_hand_eye(
         target_to_camera: (4, 4) board-to-camera at each capture.
         method: ``"tsai"``, ``"park"``, ``"horaud"``, ``"andreff"`` or ``"daniilidis"``.
     """
-    a = _transforms(tcp_to_base, "tcp_to_base")
-    b = _transforms(target_to_camera, "target_to_camera")
-    if len(a) != len(b) or len(a) < 3:
-        raise ValueError(
-            f"tcp_to_base and target_to_camera must have the same length >= 3, got {len(a)} and {len(b)}"
-        )
+    a, b = _capture_pairs(tcp_to_base, target_to_camera)
     return _hand_eye(a, b, method)
 
 
@@ -430,12 +444,7 @@ def calibrate_eye_to_hand(
     ``base_to_tcp`` plays the role of ``tcp_to_base``. Compose the result with the base-to-world transform to get
     the camera's extrinsics.
     """
-    a = _transforms(tcp_to_base, "tcp_to_base")
-    b = _transforms(target_to_camera, "target_to_camera")
-    if len(a) != len(b) or len(a) < 3:
-        raise ValueError(
-            f"tcp_to_base and target_to_camera must have the same length >= 3, got {len(a)} and {len(b)}"
-        )
+    a, b = _capture_pairs(tcp_to_base, target_to_camera)
     return _hand_eye([np.linalg.inv(m) for m in a], b, method)
 
 
