@@ -12,6 +12,9 @@ script reports per mode:
   orientation in degrees), and for comparison the largest jump inside chunks;
 - the success rate (the task's success at any tick, as in evaluation).
 
+``--added-latency-ms`` sleeps in every chunk prediction, to see what a slower computer or preset does to the same
+trained policy; ``--compile`` compiles its inference path first (``RavenModel.compile_inference``).
+
 Usage (from the repository root)::
 
     PYTHONPATH=. python benchmarks/deploy_loop.py --checkpoint RUN --task Lift --robot Panda --episodes 5
@@ -49,8 +52,7 @@ def settings_of(mode: str) -> InferenceSettings:
     return InferenceSettings(kind, blending)
 
 
-def run_episode(args: argparse.Namespace, mode: str, seed: int) -> dict:
-    policy = load_policy(args.checkpoint, n_action_steps=args.n_action_steps)
+def run_episode(args: argparse.Namespace, policy, mode: str, seed: int) -> dict:
     mc = policy.config.model
     sim = SimRobot(args.task, args.robot, list(mc.cameras), height=args.size, width=args.size, seed=seed,
                    control_freq=int(args.rate))
@@ -69,6 +71,7 @@ def run_episode(args: argparse.Namespace, mode: str, seed: int) -> dict:
     loop = ControlLoop(sim.arm("robot0"), {c: sim.camera(c) for c in mc.cameras}, policy, SafetyFilter(limits),
                        rate_hz=args.rate, n_action_steps=args.n_action_steps, max_steps=args.max_steps,
                        on_step=on_step, should_stop=lambda: sim.success, inference=settings_of(mode))
+    warm_up_s = loop.warm_up() if args.compile else None  # compiled once, at the first episode
     t0 = time.perf_counter()
     result = loop.run()
     wall = time.perf_counter() - t0
@@ -79,7 +82,7 @@ def run_episode(args: argparse.Namespace, mode: str, seed: int) -> dict:
     dr = geodesic_angle(R[1:], R[:-1]).numpy()
     at = np.array(boundary[1:], bool)  # the step into tick t is a boundary step when tick t starts a new chunk
     return {"mode": mode, "seed": seed, "steps": result.steps, "reason": result.reason, "success": bool(sim.success),
-            "wall_s": wall, "overruns": result.overruns, "chunks": result.chunks, "starved": result.starved_ticks,
+            "wall_s": wall, "warm_up_s": warm_up_s, "overruns": result.overruns, "chunks": result.chunks, "starved": result.starved_ticks,
             "jump_mm_boundary": 1e3 * float(dp[at].max(initial=0.0)), "jump_mm_inside": 1e3 * float(dp[~at].max(initial=0.0)),
             "jump_deg_boundary": math.degrees(float(dr[at].max(initial=0.0))),
             "jump_deg_inside": math.degrees(float(dr[~at].max(initial=0.0)))}
@@ -103,18 +106,32 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--max-translation", type=float, default=0.05)
     p.add_argument("--max-rotation", type=float, default=0.5)
     p.add_argument("--json", default=None, help="also write every episode's figures here")
+    p.add_argument("--compile", action="store_true", help="compile the policy's inference path (torch.compile)")
+    p.add_argument("--added-latency-ms", type=float, default=0.0,
+                   help="sleep this long in every chunk prediction: a slower computer or preset with the same policy")
     a = p.parse_args(argv)
     torch.set_num_threads(a.threads)
+    policy = load_policy(a.checkpoint, n_action_steps=a.n_action_steps, compile=a.compile)  # reset by every loop
+    if a.added_latency_ms > 0:
+        predict = policy.model.predict_absolute
+
+        def slower(*args, **kwargs):
+            out = predict(*args, **kwargs)
+            time.sleep(a.added_latency_ms / 1e3)
+            return out
+
+        policy.model.predict_absolute = slower  # this instance only
     rows = []
     for mode in a.modes.split(","):
         for e in range(a.episodes):
-            r = run_episode(a, mode, a.seed + e)
+            r = run_episode(a, policy, mode, a.seed + e)
             rows.append(r)
             print(json.dumps(r), flush=True)
     if a.json:
         Path(a.json).write_text(json.dumps(rows, indent=1))
     print(f"\n{a.task} with {a.robot}, {a.rate:g} Hz, {a.episodes} episodes per mode of at most {a.max_steps} ticks, "
-          f"{torch.get_num_threads()} torch thread(s)")
+          f"{torch.get_num_threads()} torch thread(s)" + (", compiled inference" if a.compile else "")
+          + (f", {a.added_latency_ms:g} ms added to every prediction" if a.added_latency_ms else ""))
     print(f"{'mode':16} {'success':>8} {'overruns/min':>12} {'jump mm (boundary / inside)':>28} "
           f"{'jump deg (boundary / inside)':>29} {'starved':>7}")
     for mode in a.modes.split(","):

@@ -1,7 +1,7 @@
 """RAVEN speed: training step time, inference latency per action chunk, peak training memory.
 
 For each preset (``cpu-small``, ``paper``), one process measures on a synthetic two-camera batch
-(84 x 84 frames centre-cropped to 76 x 76, two observation steps, one arm):
+(84 x 84 frames centre-cropped to 76 x 76, the preset's observation steps, one arm):
 
 - the training step (forward + backward + AdamW) at the preset's batch size (``--paper-batch``
   reduces the paper preset's 64 on a CPU, and says so);
@@ -15,6 +15,8 @@ For each preset (``cpu-small``, ``paper``), one process measures on a synthetic 
 - the same chunk with today's (2026-12-17) ``GeometricLayerNorm`` restored in the same process (a copy of its
   per-group loop is kept below as the baseline), printed as the ratio new / old: the layer now normalizes all its
   channel groups in one pass;
+- with ``--compile``, the chunk with the inference path compiled (``RavenModel.compile_inference``, inductor)
+  against the same weights eager, interleaved after the compile, with the compile time and the largest difference;
 - with ``--onnx``, the chunk exported to ONNX (:mod:`raven.export`) and run with onnxruntime (same threads), as
   the ratio onnx / eager, after checking that both agree within 1e-4.
 
@@ -31,6 +33,7 @@ Run from the repository root::
 from __future__ import annotations
 
 import argparse
+import copy
 import os
 import resource
 import statistics
@@ -125,9 +128,10 @@ def median_time(fn, repeats: int, warmup: int, device: torch.device, cpu_time: b
     return statistics.median(times)
 
 
-def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.device, repeats: int,
-            onnx_dir: str | None = None) -> dict:
+def measure(name: str, dataset: Path, batch_size: int, device: torch.device, repeats: int,
+            onnx_dir: str | None = None, compile: bool = False) -> dict:
     cfg = preset(name)
+    data = SequenceDataset(dataset, crop=76, train=False, obs_steps=cfg.model.n_obs_steps)  # the preset's history
     describe_dataset(cfg, data)
     torch.manual_seed(0)
     model = RavenModel(cfg)
@@ -149,7 +153,7 @@ def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.dev
     model.eval()
     obs = one["obs"]
     images = torch.cat([obs["cameras"][c]["rgb"].flatten(0, 1) for c in cfg.model.cameras], 0)
-    with torch.inference_mode():
+    with torch.no_grad():
         t_chunk = median_time(lambda: model.sample(obs), repeats, 2, device)
         t_nocache = median_time(lambda: model.sample(obs, cache_memory=False), repeats, 2, device)
         t_backbone = median_time(lambda: model.encoder.backbone(images), repeats, 2, device)
@@ -165,13 +169,29 @@ def measure(name: str, data: SequenceDataset, batch_size: int, device: torch.dev
         if device.type == "cpu" and torch.get_num_threads() == 1:
             cpu_chunk = median_time(lambda: model.sample(obs), repeats, 0, device, cpu_time=True)
             cpu_nocache = median_time(lambda: model.sample(obs, cache_memory=False), repeats, 0, device, cpu_time=True)
+        compiled = measure_compiled(model, obs, repeats, device) if compile else None
     onnx = None
     if onnx_dir is not None and device.type == "cpu":
         onnx = measure_onnx(model, obs, Path(onnx_dir) / f"{name}.onnx", repeats)
     params = sum(p.numel() for p in model.parameters()) / 1e6
     return {"preset": name, "params": params, "batch": batch_size, "train": t_train, "chunk": t_chunk,
             "nocache": t_nocache, "backbone": t_backbone, "cpu_chunk": cpu_chunk, "cpu_nocache": cpu_nocache,
-            "norm_new": versus["new"], "norm_old": versus["old"], "onnx": onnx}
+            "norm_new": versus["new"], "norm_old": versus["old"], "onnx": onnx, "compiled": compiled}
+
+
+def measure_compiled(model: RavenModel, obs: dict, repeats: int, device: torch.device) -> dict:
+    """The chunk with ``RavenModel.compile_inference`` (inductor) against the same weights eager, interleaved in this
+    process after the compile, on the same start noise; and the largest difference of the two samples."""
+    fast = copy.deepcopy(model)
+    fast.compile_inference()
+    noise = torch.randn(model.noise_shape(1), generator=torch.Generator().manual_seed(0)).to(device, model.dtype)
+    t = time.perf_counter()
+    fast.sample(obs, noise=noise)
+    compile_s = time.perf_counter() - t
+    diff = float((fast.sample(obs, noise=noise) - model.sample(obs, noise=noise)).abs().max())
+    times = interleaved({"eager": lambda: model.sample(obs, noise=noise), "compiled": lambda: fast.sample(obs, noise=noise)},
+                        repeats, 2, device)
+    return {"compile_s": compile_s, "max_abs_diff": diff, **times}
 
 
 def measure_onnx(model: RavenModel, obs: dict, path: Path, repeats: int) -> dict:
@@ -188,7 +208,7 @@ def measure_onnx(model: RavenModel, obs: dict, path: Path, repeats: int) -> dict
     flat = flatten_history(history, model.config)
     noise = torch.randn(model.noise_shape(1), dtype=model.dtype)
     names = input_names(model.config)
-    with torch.inference_mode():
+    with torch.no_grad():
         times = interleaved({"eager": lambda: wrapper(*flat, noise), "onnx": lambda: _run(session, names, flat + [noise])},
                             repeats, 2, torch.device("cpu"))
     return {"export_s": export_s, "max_abs_diff": check["max_abs_diff"], **times}
@@ -216,6 +236,8 @@ def main(argv: list[str] | None = None) -> None:
     p.add_argument("--skip-memory", action="store_true")
     p.add_argument("--onnx", action="store_true", help="also export each preset to ONNX and time onnxruntime (CPU)")
     p.add_argument("--presets", default="cpu-small,paper", help="comma-separated presets to measure")
+    p.add_argument("--compile", action="store_true",
+                   help="also time each chunk with the inference path compiled (RavenModel.compile_inference, inductor)")
     a = p.parse_args(argv)
     device = torch.device(a.device)
     if a.threads:
@@ -224,15 +246,15 @@ def main(argv: list[str] | None = None) -> None:
 
     with tempfile.TemporaryDirectory() as tmp:
         dataset = write_synthetic_dataset(Path(tmp) / "reach", episodes=4, steps=30, seed=0)  # 84 x 84 frames
-        data = SequenceDataset(dataset, crop=76, train=False)
         onnx_dir = tmp if a.onnx else None
-        rows = [measure(n, data, paper_batch if n == "paper" else preset(n).train.batch_size, device, a.repeats, onnx_dir)
+        rows = [measure(n, dataset, paper_batch if n == "paper" else preset(n).train.batch_size, device, a.repeats, onnx_dir,
+                        a.compile)
                 for n in a.presets.split(",")]
         peak = None if a.skip_memory else training_peak_memory(dataset, a.memory_steps, a.threads or torch.get_num_threads())
 
     load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
     print(f"RAVEN speed on {device} ({torch.get_num_threads()} threads, load average {load:.1f} on "
-          f"{os.cpu_count()} CPUs); two cameras 84x84 -> 76x76, To=2, Ta=16, 10 flow steps")
+          f"{os.cpu_count()} CPUs); two cameras 84x84 -> 76x76, Ta=16, each preset's observation and flow steps")
     print(f"{'preset':10} {'params (M)':>10} {'batch':>5} {'train step (s)':>14} {'chunk (ms)':>10} "
           f"{'no cache (ms)':>13} {'cached/uncached':>15} {'backbone (ms)':>13} {'chunk/backbone':>14}")
     for r in rows:
@@ -251,6 +273,14 @@ def main(argv: list[str] | None = None) -> None:
             if o:
                 print(f"{r['preset']:10} {o['export_s']:10.1f} {o['max_abs_diff']:18.2e} {1e3 * o['eager']:10.1f} "
                       f"{1e3 * o['onnx']:16.1f} {o['onnx'] / o['eager']:10.2f}")
+    if any(r["compiled"] for r in rows):
+        print(f"\n{'preset':10} {'compile (s)':>11} {'max |compiled - eager|':>22} {'eager (ms)':>10} {'compiled (ms)':>13} "
+              f"{'compiled/eager':>14}  (wall, interleaved)")
+        for r in rows:
+            c = r["compiled"]
+            if c:
+                print(f"{r['preset']:10} {c['compile_s']:11.1f} {c['max_abs_diff']:22.2e} {1e3 * c['eager']:10.1f} "
+                      f"{1e3 * c['compiled']:13.1f} {c['compiled'] / c['eager']:14.2f}")
     if device.type == "cpu" and paper_batch < 64 and any(r["preset"] == "paper" for r in rows):
         print(f"(paper preset trained at batch {paper_batch} here, not the paper's 64: a GPU job)")
     for r in rows:
@@ -263,8 +293,11 @@ def main(argv: list[str] | None = None) -> None:
         if r["preset"] in targets:
             best = min(r["chunk"], r["cpu_chunk"] or r["chunk"])
             goal = targets[r["preset"]]
-            print(f"{r['preset']} inference {1e3 * r['chunk']:.1f} ms wall / {1e3 * best:.1f} ms best per chunk "
+            print(f"{r['preset']} inference {1e3 * r['chunk']:.1f} ms wall / {1e3 * best:.1f} ms best per chunk eager "
                   f"(target <= {1e3 * goal:.0f} ms on 2 cores): {'OK' if best <= goal else 'MISSED'}")
+            if r["compiled"]:
+                fast = r["compiled"]["compiled"]
+                print(f"{r['preset']} inference compiled {1e3 * fast:.1f} ms wall per chunk: {'OK' if fast <= goal else 'MISSED'}")
     if peak is not None:
         print(f"cpu-small training run peak memory {peak:.2f} GiB ({a.memory_steps} steps, batch "
               f"{preset('cpu-small').train.batch_size}; target < 4 GiB): {'OK' if peak < 4 else 'MISSED'}")

@@ -6,6 +6,7 @@ Usage::
     python examples/raven/deploy.py --checkpoint runs/pick/ --config examples/raven/configs/ur5_real.yaml
     python examples/raven/deploy.py --checkpoint runs/pick/ --config examples/raven/configs/ur5_sim.yaml --max-steps 50
     python examples/raven/deploy.py --onnx pick.onnx --config examples/raven/configs/ur5_real.yaml   # onnxruntime
+    python examples/raven/deploy.py --checkpoint runs/pick/ --config examples/raven/configs/ur5_real.yaml --compile
 
 A fixed-rate loop (``rate_hz``, 5 Hz by default) grabs synchronised frames with their calibrated camera parameters,
 runs the policy (a chunk of 16 absolute targets, the first ``n_action_steps = 8`` executed) and streams each target
@@ -45,6 +46,8 @@ def parse_args(argv: Sequence[str] | None = None) -> argparse.Namespace:
     p.add_argument("--device", default=None, help="torch device of the policy (default: the config's)")
     p.add_argument("--no-home", action="store_true", help="do not move to robot.home before starting")
     p.add_argument("--policy", default=None, help="the policy the checkpoint must hold (default: whichever it holds)")
+    p.add_argument("--compile", action="store_true",
+                   help="compile the policy's inference path with torch.compile (RAVEN; compiled before the loop starts)")
     p.add_argument("-v", "--verbose", action="store_true", help="log every step")
     return p.parse_args(argv)
 
@@ -77,6 +80,8 @@ def check_policy_matches(policy: Any, hardware: Any) -> None:
 
 def main(argv: Sequence[str] | None = None) -> int:
     args = parse_args(argv)
+    if args.compile and args.onnx:
+        raise SystemExit("--compile: compiles a --checkpoint's PyTorch model; an --onnx policy runs in onnxruntime")
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(levelname)s %(name)s: %(message)s")
     from raven.checkpoint import check_checkpoint_policy, load_policy
@@ -90,7 +95,8 @@ def main(argv: Sequence[str] | None = None) -> int:
         policy = load_onnx_policy(args.onnx, n_action_steps=config.n_action_steps)
     else:
         check_checkpoint_policy(args.checkpoint, args.policy)
-        policy = load_policy(args.checkpoint, device=args.device or config.device, n_action_steps=config.n_action_steps)
+        policy = load_policy(args.checkpoint, device=args.device or config.device, n_action_steps=config.n_action_steps,
+                             compile=args.compile)
 
     def on_sigterm(signum: int, frame: Any) -> None:
         raise KeyboardInterrupt
@@ -114,6 +120,8 @@ def main(argv: Sequence[str] | None = None) -> int:
             loop = ControlLoop(hw.arm, hw.cameras, policy, build_safety(config), rate_hz=config.rate_hz,
                                n_action_steps=config.n_action_steps, max_steps=args.max_steps, dry_run=args.dry_run,
                                on_step=on_step, inference=config.inference)
+            if args.compile:
+                print(f"compiled the inference path in {loop.warm_up():.0f} s (one prediction, nothing commanded)")
             result = loop.run()
     finally:
         signal.signal(signal.SIGTERM, previous)

@@ -118,3 +118,32 @@ def test_raven_sample_has_no_graph_breaks():
     dynamo.reset()
     compiled = torch.compile(run, backend="eager", fullgraph=True)
     torch.testing.assert_close(compiled(obs), run(obs), atol=1e-10, rtol=1e-10)
+
+
+def test_raven_compiled_inference_equals_eager():
+    """``RavenModel.compile_inference``: the sampler traced through AOT autograd (``aot_eager``: the graph inductor
+    would get, without code generation), under ``no_grad`` (``inference_mode`` made AOT fail on input views);
+    the start noise is drawn eagerly, so a seeded generator gives the eager samples."""
+    root = Path(__file__).resolve().parents[2]
+    for p in (root / "examples" / "raven", root / "tests" / "raven"):
+        if str(p) not in sys.path:
+            sys.path.insert(0, str(p))
+    pytest.importorskip("raven")
+    from test_model_equivariance import make_model, random_obs, tiny_config
+
+    cfg = tiny_config(2)
+    model = make_model(cfg).float()
+    obs = random_obs(cfg, 2, 0)
+    obs = {part: {n: {f: (v.float() if v.is_floating_point() else v) for f, v in d.items()} for n, d in group.items()}
+           for part, group in obs.items()}
+    eager = model.predict_absolute(obs, generator=torch.Generator().manual_seed(3))
+    assert not model.inference_compiled
+    model.compile_inference(backend="aot_eager", fullgraph=True)
+    assert model.inference_compiled
+    compiled = model.predict_absolute(obs, generator=torch.Generator().manual_seed(3))
+    for arm in eager:
+        for key in eager[arm]:
+            torch.testing.assert_close(compiled[arm][key], eager[arm][key], atol=1e-5, rtol=1e-5)
+    noise = torch.randn(model.noise_shape(2), generator=torch.Generator().manual_seed(4))
+    torch.testing.assert_close(model.sample(obs, noise=noise), model.sample(obs, noise=noise, cache_memory=False),
+                               atol=1e-5, rtol=1e-5)  # cache_memory=False runs eagerly

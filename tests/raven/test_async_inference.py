@@ -337,3 +337,19 @@ def test_deploy_takes_a_checkpoint_or_an_onnx_file(capsys):
         with pytest.raises(SystemExit):
             deploy.parse_args(argv)
     assert "--checkpoint" in capsys.readouterr().err
+    assert deploy.parse_args(["--checkpoint", "runs/pick", "--config", "robot.yaml", "--compile"]).compile
+    with pytest.raises(SystemExit, match="--compile: .*onnxruntime"):
+        deploy.main(["--onnx", "pick.onnx", "--config", "robot.yaml", "--compile"])
+
+
+def test_warm_up_predicts_once_commands_nothing_and_resets_the_policy():
+    clock = FakeClock()
+    policy = LoopPolicy(clock, latency=0.37)
+    arm = FakeArm(clock)
+    limits = SafetyLimits(workspace_min=(-1, -1, 0), workspace_max=(1, 1, 1), stale_frame_timeout_s=5.0,
+                          sync_tolerance_s=1.0)
+    loop = ControlLoop(arm, {"agentview": FakeCamera(clock)}, policy, SafetyFilter(limits), rate_hz=5.0,
+                       max_steps=8, clock=clock, sleep=clock.sleep)
+    assert loop.warm_up() == pytest.approx(0.37)  # the one prediction's seconds, on the loop's clock
+    assert policy.predictions == 1 and policy.history == [] and arm.commands == [] and arm.stops == 0
+    assert loop.run().steps == 8 and policy.predictions == 2  # the episode starts from a fresh history

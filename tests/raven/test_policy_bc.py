@@ -137,6 +137,8 @@ def test_learns_and_acts_through_train(dataset, tmp_path):
 
     policy = load_policy(run_dir)
     assert isinstance(policy.model, BCModel) and policy.config.policy == "bc"
+    with pytest.raises(ValueError, match="compile: policy 'bc' has no compiled inference path"):
+        load_policy(run_dir, compile=True)
     episode = EpisodeDataset(dataset).load_episode(0)
     policy.reset()
     action = policy.select_action(episode.observation(0))

@@ -205,11 +205,27 @@ def check_checkpoint_policy(path: str | os.PathLike, policy: str | None) -> None
 
 
 def load_policy(
-    path: str | os.PathLike, *, device: str | torch.device = "cpu", overrides: Sequence[str] = (), **policy_kwargs
+    path: str | os.PathLike,
+    *,
+    device: str | torch.device = "cpu",
+    overrides: Sequence[str] = (),
+    compile: bool = False,
+    **policy_kwargs,
 ):
     """A ready closed-loop policy (:class:`raven.policy.RavenPolicy`, or the policy's own wrapper) from a
-    checkpoint or run directory (newest checkpoint), with optional inference ``overrides`` (see :func:`load_model`)."""
+    checkpoint or run directory (newest checkpoint), with optional inference ``overrides`` (see :func:`load_model`).
+
+    With ``compile``, the model's inference path is compiled with :func:`torch.compile`
+    (``compile_inference``, RAVEN's models); the first chunk then takes the compile time.
+
+    Raises:
+        ValueError: ``compile`` for a policy whose model has no ``compile_inference``.
+    """
     from raven.policies import get_policy
 
     model, config = load_model(path, device=device, overrides=overrides)
+    if compile:
+        if not callable(getattr(model, "compile_inference", None)):
+            raise ValueError(f"compile: policy {config.policy!r} has no compiled inference path (compile_inference)")
+        model.compile_inference()
     return get_policy(config.policy).closed_loop()(model, config, device=device, **policy_kwargs)

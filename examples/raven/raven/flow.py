@@ -118,7 +118,19 @@ class FlowMatching:
         return self.interpolate(x0, x1, t), t, self.target_velocity(x0, x1)
 
     # -- sampling ---------------------------------------------------------------------------------
-    @torch.inference_mode()
+    def draw_noise(
+        self,
+        shape: tuple[int, ...],
+        *,
+        generator: torch.Generator | None = None,
+        dtype: torch.dtype | None = None,
+        device: torch.device | str | None = None,
+    ) -> Tensor:
+        """The start ``x0 ~ N(0, sample_noise_scale^2 I)`` of :meth:`sample` when it is given no ``noise``
+        (the same numbers for the same generator state)."""
+        return self.sample_noise_scale * torch.randn(shape, generator=generator, dtype=dtype, device=device)
+
+    @torch.no_grad()  # not inference_mode: torch.compile cannot trace input views under it
     def sample(
         self,
         velocity: VelocityFn,
@@ -142,7 +154,7 @@ class FlowMatching:
         if noise is None:
             if shape is None:
                 raise ValueError("shape: required when noise is not given")
-            x = self.sample_noise_scale * torch.randn(shape, generator=generator, dtype=dtype, device=device)
+            x = self.draw_noise(shape, generator=generator, dtype=dtype, device=device)
         else:
             if not isinstance(noise, Tensor):
                 raise TypeError(f"noise: expected a torch.Tensor, got {type(noise).__name__}")

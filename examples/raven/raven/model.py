@@ -19,7 +19,7 @@ end-effector poses.
 
 from __future__ import annotations
 
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 import torch
@@ -27,7 +27,7 @@ from torch import Tensor, nn
 
 from geotok.groups import SE3
 
-from raven.actions import ACTION_DIM, absolute_to_relative, relative_to_absolute
+from raven.actions import ACTION_DIM, absolute_to_relative, check_targets, relative_to_absolute
 from raven.backbone import build_backbone
 from raven.config import Config
 from raven.decoder import RelativeActionDecoder
@@ -86,6 +86,7 @@ class RavenModel(nn.Module):
         self.flow = FlowMatching(fc.num_steps, fc.schedule, fc.exp_scale, fc.noise_scale, fc.sample_noise_scale)
         weights = action_loss_weights(fc.translation_weight, fc.rotation_weight, fc.gripper_weight)
         self.register_buffer("loss_weights", weights, persistent=False)
+        self._compiled_sampler: Callable[[Observation, Tensor], tuple[Tensor, SE3]] | None = None
 
     @property
     def dtype(self) -> torch.dtype:
@@ -129,7 +130,8 @@ class RavenModel(nn.Module):
         :class:`~raven.observation.Observation` and then reads no tensor value back on the host."""
         for r in self.robots:
             act = batch["action"][r]
-            SE3.from_pos_quat_wxyz(act["target_pos"].to(self.dtype), unit_quat_wxyz(act["target_quat_wxyz"].to(self.dtype)))
+            check_targets(act["target_pos"].to(self.dtype), unit_quat_wxyz(act["target_quat_wxyz"].to(self.dtype)),
+                          f"action[{r!r}]")
         return {**batch, "obs": self.prepare_observation(batch["obs"])}
 
     # -- training ----------------------------------------------------------------------------------
@@ -170,7 +172,7 @@ class RavenModel(nn.Module):
     def noise_shape(self, batch_size: int) -> tuple[int, int, int, int]:
         return (batch_size, len(self.robots), self.config.model.horizon, ACTION_DIM)
 
-    @torch.inference_mode()
+    @torch.no_grad()  # not inference_mode: torch.compile cannot trace input views under it
     def sample(
         self,
         obs: Mapping[str, Any] | Observation,
@@ -194,10 +196,41 @@ class RavenModel(nn.Module):
         """
         return self._sample(self.prepare_observation(obs), noise, generator, cache_memory)[0]
 
+    def compile_inference(self, **options: Any) -> None:
+        """Compile the inference path (encoder, the ``K`` flow steps of the decoder, unnormalization) with
+        :func:`torch.compile`; :meth:`sample` and :meth:`predict_absolute` then run the compiled graph.
+
+        On a CPU the decoder's many small operations dominate a chunk, and inductor fuses them (measured in
+        ``benchmarks/raven_speed.py --compile``). The first call compiles (minutes on a small CPU; inductor's
+        on-disk cache makes later processes faster); a new batch size or image size compiles again. The start
+        noise is drawn eagerly (:meth:`raven.flow.FlowMatching.draw_noise`, the same numbers as the eager path
+        for the same generator), so results equal eager ones to float round-off.
+
+        Args:
+            options: passed to :func:`torch.compile` (e.g. ``backend``, ``mode``, ``dynamic``).
+        """
+        self._compiled_sampler = torch.compile(self._sample_from_noise, **options)
+
+    @property
+    def inference_compiled(self) -> bool:
+        """Whether :meth:`compile_inference` was called."""
+        return self._compiled_sampler is not None
+
     def _sample(
         self, obs: Observation, noise: Tensor | None, generator: torch.Generator | None, cache_memory: bool = True
     ) -> tuple[Tensor, SE3]:
         """:meth:`sample` of a typed observation, and the current end-effector poses ``SE3 (B, A)`` it used."""
+        if self._compiled_sampler is None or not cache_memory:
+            return self._sample_from_noise(obs, noise, generator, cache_memory)
+        if noise is None:  # drawn outside the graph, as the eager path draws it
+            where = obs.arms[self.robots[0]].gripper
+            noise = self.flow.draw_noise(self.noise_shape(obs.batch_shape[0]), generator=generator,
+                                         dtype=self.dtype, device=where.device)
+        return self._compiled_sampler(obs, noise)
+
+    def _sample_from_noise(
+        self, obs: Observation, noise: Tensor | None, generator: torch.Generator | None = None, cache_memory: bool = True
+    ) -> tuple[Tensor, SE3]:
         scene = self.encode(obs)
         pose = self.current_eef_pose(obs)
         B = pose.shape[0]
@@ -214,7 +247,7 @@ class RavenModel(nn.Module):
         )
         return self.normalizer.unnormalize_actions(x1), pose
 
-    @torch.inference_mode()
+    @torch.no_grad()  # not inference_mode: torch.compile cannot trace input views under it
     def predict_absolute(
         self, obs: Mapping[str, Any] | Observation, noise: Tensor | None = None, generator: torch.Generator | None = None
     ) -> dict[str, dict[str, Tensor]]:

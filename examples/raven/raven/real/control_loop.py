@@ -209,6 +209,17 @@ class ControlLoop:
 
     # ------------------------------------------------------------------------------------------------- the loop
 
+    def warm_up(self) -> float:
+        """One prediction from the current observation, discarded, then ``policy.reset()``: a policy whose first call
+        is slow (a compiled inference path compiles then) pays it here instead of in the first tick. Nothing is
+        commanded. Returns the prediction's seconds."""
+        obs, _ = self.observe()
+        t0 = self.clock()
+        self.policy.select_action(obs)
+        seconds = self.clock() - t0
+        self.policy.reset()
+        return seconds
+
     def stop_arms(self) -> None:
         """``stop()`` every arm; errors are logged and the remaining arms still stopped."""
         for name, arm in self.arms.items():

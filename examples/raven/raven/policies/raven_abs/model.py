@@ -171,7 +171,7 @@ class RavenAbsModel(PolicyModel):
         rms = float(np.sqrt(np.concatenate(sq).mean()))
         self.position_scale.fill_(1.0 / max(rms, 1e-3))
 
-    @torch.inference_mode()
+    @torch.no_grad()  # not inference_mode: torch.compile cannot trace input views under it
     def sample(self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None) -> Tensor:
         """World-frame targets ``(B, A, Ta, 10)`` (position, unprojected 6D rotation, gripper)."""
         scalars, vectors, offset = self.condition(obs)
@@ -181,7 +181,7 @@ class RavenAbsModel(PolicyModel):
                              noise=noise, dtype=self.dtype, device=offset.device, generator=generator)
         return self.unnormalize(y, offset)
 
-    @torch.inference_mode()
+    @torch.no_grad()  # not inference_mode: torch.compile cannot trace input views under it
     def predict_absolute(
         self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
     ) -> dict[str, dict[str, Tensor]]:
