@@ -7,7 +7,7 @@ rate the policy was trained at: 20 Hz for the robosuite datasets, 5 Hz for the p
 script reports per mode:
 
 - overruns per minute of wall time (ticks longer than the period: the simulation's own step and rendering count
-  too, as a real arm's driver and cameras would);
+  too, as a real arm's driver and cameras would) and the longest tick;
 - the largest jump of the commanded target between two consecutive ticks at chunk boundaries (position in mm,
   orientation in degrees), and for comparison the largest jump inside chunks;
 - the success rate (the task's success at any tick, as in evaluation).
@@ -82,7 +82,8 @@ def run_episode(args: argparse.Namespace, policy, mode: str, seed: int) -> dict:
     dr = geodesic_angle(R[1:], R[:-1]).numpy()
     at = np.array(boundary[1:], bool)  # the step into tick t is a boundary step when tick t starts a new chunk
     return {"mode": mode, "seed": seed, "steps": result.steps, "reason": result.reason, "success": bool(sim.success),
-            "wall_s": wall, "warm_up_s": warm_up_s, "overruns": result.overruns, "chunks": result.chunks, "starved": result.starved_ticks,
+            "wall_s": wall, "warm_up_s": warm_up_s, "overruns": result.overruns,
+            "longest_tick_ms": 1e3 * max(result.tick_seconds, default=0.0), "chunks": result.chunks, "starved": result.starved_ticks,
             "jump_mm_boundary": 1e3 * float(dp[at].max(initial=0.0)), "jump_mm_inside": 1e3 * float(dp[~at].max(initial=0.0)),
             "jump_deg_boundary": math.degrees(float(dr[at].max(initial=0.0))),
             "jump_deg_inside": math.degrees(float(dr[~at].max(initial=0.0)))}
@@ -132,12 +133,13 @@ def main(argv: list[str] | None = None) -> None:
     print(f"\n{a.task} with {a.robot}, {a.rate:g} Hz, {a.episodes} episodes per mode of at most {a.max_steps} ticks, "
           f"{torch.get_num_threads()} torch thread(s)" + (", compiled inference" if a.compile else "")
           + (f", {a.added_latency_ms:g} ms added to every prediction" if a.added_latency_ms else ""))
-    print(f"{'mode':16} {'success':>8} {'overruns/min':>12} {'jump mm (boundary / inside)':>28} "
+    print(f"{'mode':16} {'success':>8} {'overruns/min':>12} {'longest tick ms':>15} {'jump mm (boundary / inside)':>28} "
           f"{'jump deg (boundary / inside)':>29} {'starved':>7}")
     for mode in a.modes.split(","):
         rs = [r for r in rows if r["mode"] == mode]
         minutes = sum(r["wall_s"] for r in rs) / 60
         print(f"{mode:16} {sum(r['success'] for r in rs):4d}/{len(rs):<3d} {sum(r['overruns'] for r in rs) / minutes:12.1f} "
+              f"{max(r['longest_tick_ms'] for r in rs):15.0f} "
               f"{max(r['jump_mm_boundary'] for r in rs):13.1f} / {max(r['jump_mm_inside'] for r in rs):<12.1f} "
               f"{max(r['jump_deg_boundary'] for r in rs):14.2f} / {max(r['jump_deg_inside'] for r in rs):<12.2f} "
               f"{sum(r['starved'] for r in rs):7d}")
