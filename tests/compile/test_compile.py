@@ -99,8 +99,8 @@ def test_inductor_matches_eager():
         torch.testing.assert_close(compiled(t), module(t).features, atol=1e-5, rtol=1e-5)
 
 
-def test_raven_sample_has_no_graph_breaks():
-    """RavenModel.sample on a tiny synthetic config: one graph, the eager result."""
+def _raven_test_models():
+    """RAVEN's tiny test models (``tests/raven/test_model_equivariance.py``): ``make_model, random_obs, tiny_config``."""
     root = Path(__file__).resolve().parents[2]
     for p in (root / "examples" / "raven", root / "tests" / "raven"):
         if str(p) not in sys.path:
@@ -108,6 +108,12 @@ def test_raven_sample_has_no_graph_breaks():
     pytest.importorskip("raven")
     from test_model_equivariance import make_model, random_obs, tiny_config
 
+    return make_model, random_obs, tiny_config
+
+
+def test_raven_sample_has_no_graph_breaks():
+    """RavenModel.sample on a tiny synthetic config: one graph, the eager result."""
+    make_model, random_obs, tiny_config = _raven_test_models()
     cfg = tiny_config(1)
     model = make_model(cfg)
     obs = random_obs(cfg, 2, 0)
@@ -124,13 +130,7 @@ def test_raven_compiled_inference_equals_eager():
     """``RavenModel.compile_inference``: the sampler traced through AOT autograd (``aot_eager``: the graph inductor
     would get, without code generation), under ``no_grad`` (``inference_mode`` made AOT fail on input views);
     the start noise is drawn eagerly, so a seeded generator gives the eager samples."""
-    root = Path(__file__).resolve().parents[2]
-    for p in (root / "examples" / "raven", root / "tests" / "raven"):
-        if str(p) not in sys.path:
-            sys.path.insert(0, str(p))
-    pytest.importorskip("raven")
-    from test_model_equivariance import make_model, random_obs, tiny_config
-
+    make_model, random_obs, tiny_config = _raven_test_models()
     cfg = tiny_config(2)
     model = make_model(cfg).float()
     obs = random_obs(cfg, 2, 0)
