@@ -13,3 +13,6 @@ python examples/raven/experiment.py --tasks TwoArmLift --demos 50 --policies rav
 python examples/raven/eval.py --checkpoint runs/twoarmlift/runs/raven-TwoArmLift-50demos/checkpoints/step_00002000 \
   --task TwoArmLift --episodes 50 --workers 1 --videos 0 --seed 100000 \
   --out runs/twoarmlift/runs/raven-TwoArmLift-50demos/eval-TwoArmLift-nominal-step2000
+python examples/raven/eval.py --checkpoint runs/twoarmlift/runs/raven-TwoArmLift-50demos/checkpoints/step_00002000 \
+  --task TwoArmLift --episodes 50 --workers 2 --videos 0 --seed 100000 --world-frame \
+  --out runs/twoarmlift/runs/raven-TwoArmLift-50demos/eval-TwoArmLift-world-frame-step2000
