@@ -71,7 +71,7 @@ def run_episode(args: argparse.Namespace, policy, mode: str, seed: int) -> dict:
     loop = ControlLoop(sim.arm("robot0"), {c: sim.camera(c) for c in mc.cameras}, policy, SafetyFilter(limits),
                        rate_hz=args.rate, n_action_steps=args.n_action_steps, max_steps=args.max_steps,
                        on_step=on_step, should_stop=lambda: sim.success, inference=settings_of(mode))
-    warm_up_s = loop.warm_up() if args.compile else None  # compiled once, at the first episode
+    warm_up_s = loop.warm_up() if args.compile else None  # the first episode's compiles; later ones predict once
     t0 = time.perf_counter()
     result = loop.run()
     wall = time.perf_counter() - t0

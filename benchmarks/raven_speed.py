@@ -226,6 +226,20 @@ def training_peak_memory(dataset: Path, steps: int, threads: int) -> float:
     return resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss / 2**20  # kB -> GiB on Linux
 
 
+def print_versus_eager(rows: list[dict], key: str, setup: str, name: str, note: str = "") -> None:
+    """The table of the presets measured against eager under ``key`` (``onnx``, ``compiled``): the seconds to set it
+    up (``{setup}_s``), the largest difference from eager, both times per chunk and their ratio."""
+    found = [(r["preset"], r[key]) for r in rows if r[key]]
+    if not found:
+        return
+    cols = [f"{setup} (s)", f"max |{key} - eager|", "eager (ms)", f"{name} (ms)", f"{key}/eager"]
+    print(f"\n{'preset':10} " + " ".join(f"{c:>{len(c)}}" for c in cols) + note)
+    for preset, m in found:
+        values = [f"{m[setup + '_s']:.1f}", f"{m['max_abs_diff']:.2e}", f"{1e3 * m['eager']:.1f}", f"{1e3 * m[key]:.1f}",
+                  f"{m[key] / m['eager']:.2f}"]
+        print(f"{preset:10} " + " ".join(f"{v:>{len(c)}}" for v, c in zip(values, cols)))
+
+
 def main(argv: list[str] | None = None) -> None:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
@@ -265,22 +279,8 @@ def main(argv: list[str] | None = None) -> None:
     print(f"\n{'preset':10} {'chunk, norm of 2026-12-17 (ms)':>31} {'chunk, fused norm (ms)':>22} {'new/old':>8}  ({kind})")
     for r in rows:
         print(f"{r['preset']:10} {1e3 * r['norm_old']:31.1f} {1e3 * r['norm_new']:22.1f} {r['norm_new'] / r['norm_old']:8.2f}")
-    if any(r["onnx"] for r in rows):
-        print(f"\n{'preset':10} {'export (s)':>10} {'max |onnx - eager|':>18} {'eager (ms)':>10} {'onnxruntime (ms)':>16} "
-              f"{'onnx/eager':>10}")
-        for r in rows:
-            o = r["onnx"]
-            if o:
-                print(f"{r['preset']:10} {o['export_s']:10.1f} {o['max_abs_diff']:18.2e} {1e3 * o['eager']:10.1f} "
-                      f"{1e3 * o['onnx']:16.1f} {o['onnx'] / o['eager']:10.2f}")
-    if any(r["compiled"] for r in rows):
-        print(f"\n{'preset':10} {'compile (s)':>11} {'max |compiled - eager|':>22} {'eager (ms)':>10} {'compiled (ms)':>13} "
-              f"{'compiled/eager':>14}  (wall, interleaved)")
-        for r in rows:
-            c = r["compiled"]
-            if c:
-                print(f"{r['preset']:10} {c['compile_s']:11.1f} {c['max_abs_diff']:22.2e} {1e3 * c['eager']:10.1f} "
-                      f"{1e3 * c['compiled']:13.1f} {c['compiled'] / c['eager']:14.2f}")
+    print_versus_eager(rows, "onnx", "export", "onnxruntime")
+    print_versus_eager(rows, "compiled", "compile", "compiled", note="  (wall, interleaved)")
     if device.type == "cpu" and paper_batch < 64 and any(r["preset"] == "paper" for r in rows):
         print(f"(paper preset trained at batch {paper_batch} here, not the paper's 64: a GPU job)")
     for r in rows:

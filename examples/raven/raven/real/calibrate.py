@@ -22,10 +22,9 @@ from typing import Any
 
 import numpy as np
 
-from .calibration import CalibrationError, CameraCalibration, check_transform, now_timestamp
+from .calibration import CALIBRATION_MODELS, CalibrationError, CameraCalibration, check_transform, now_timestamp
 
 __all__ = [
-    "CALIBRATION_MODELS",
     "IntrinsicsResult",
     "Undistorter",
     "board_pose",
@@ -39,9 +38,6 @@ __all__ = [
     "fixed_camera_extrinsics",
     "make_charuco_board",
 ]
-
-#: The camera models OpenCV calibrates here (``cv2.calibrateCamera``, ``cv2.fisheye.calibrate``).
-CALIBRATION_MODELS = ("pinhole", "fisheye")
 
 
 class Undistorter:
@@ -230,7 +226,7 @@ def _calibrate(
         )
         dist = np.asarray(dist, dtype=np.float64).reshape(-1)
     else:
-        raise ValueError(f"model: expected one of {list(CALIBRATION_MODELS)}, got {model!r}")
+        _check_model(model)
     poses = [_rt_to_matrix(r, t) for r, t in zip(rvecs, tvecs)]
     return float(rms), np.asarray(k, dtype=np.float64), dist, poses
 
@@ -367,7 +363,7 @@ def board_pose(
     elif model == "pinhole":
         ok, rvec, tvec = cv2.solvePnP(obj, img, k, dist if dist.size else None, flags=cv2.SOLVEPNP_ITERATIVE)
     else:
-        raise ValueError(f"model: expected one of {list(CALIBRATION_MODELS)}, got {model!r}")
+        _check_model(model)
     if not ok:
         raise CalibrationError("board_pose: cv2.solvePnP did not converge")
     return _rt_to_matrix(rvec, tvec)

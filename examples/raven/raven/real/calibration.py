@@ -53,6 +53,7 @@ import numpy as np
 from raven.atomic import atomic_write_text
 
 __all__ = [
+    "CALIBRATION_MODELS",
     "CALIBRATION_FORMAT",
     "CALIBRATION_VERSION",
     "Calibration",
@@ -65,6 +66,8 @@ __all__ = [
 
 CALIBRATION_FORMAT = "raven-calibration"
 CALIBRATION_VERSION = 1
+#: The camera models a calibration file holds, and OpenCV calibrates (``cv2.calibrateCamera``, ``cv2.fisheye``).
+CALIBRATION_MODELS = ("pinhole", "fisheye")
 _PINHOLE_DIST_LENGTHS = (0, 4, 5, 8, 12, 14)
 _ORTHO_TOL = 1e-6
 
@@ -227,7 +230,7 @@ class CameraCalibration:
 
     def __post_init__(self) -> None:
         where = f"cameras.{self.name}"
-        if self.model not in ("pinhole", "fisheye"):
+        if self.model not in CALIBRATION_MODELS:
             raise CalibrationError(f"{where}.model: expected 'pinhole' or 'fisheye', got {self.model!r}")
         size = _image_size(self.image_size, f"{where}.image_size")
         object.__setattr__(self, "image_size", size)
