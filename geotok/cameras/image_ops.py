@@ -65,8 +65,10 @@ def random_crop(
 
     Args:
         images: ``(B, *S, C, H, W)``: ``B`` samples of ``*S`` images each.
-        camera: batch shape broadcastable with ``(B,)``: ``()``, ``(1,)`` or ``(B,)`` (or, for
-            ``B = 1``, any batch shape, e.g. one camera per history step).
+        camera: batch shape broadcastable with ``(B,)``: ``()``, ``(1,)`` or ``(B,)``; or
+            ``(B, *S')`` with two or more dimensions, one camera per image (e.g. per history step
+            of each sample: ``(B, T)``), whose offsets are those of their sample; or, for ``B = 1``,
+            any batch shape.
         height: crop height.
         width: crop width.
         generator: random generator (CPU) for reproducible crops.
@@ -83,14 +85,15 @@ def random_crop(
         raise ValueError(f"crop size ({height}, {width}) exceeds the image size ({camera.height}, {camera.width})")
     top = torch.randint(0, camera.height - height + 1, (B,), generator=generator)
     left = torch.randint(0, camera.width - width + 1, (B,), generator=generator)
-    new_camera = camera.crop(top, left, height, width)
-    top_d, left_d = top.to(images.device), left.to(images.device)
-    rows = top_d[:, None] + torch.arange(height, device=images.device)  # (B, h)
-    cols = left_d[:, None] + torch.arange(width, device=images.device)  # (B, w)
-    b = torch.arange(B, device=images.device)[:, None, None]
-    flat = images.reshape((B, -1) + images.shape[-2:])  # (B, N, H, W), N = prod(S) * C
-    crops = flat[b, :, rows[:, :, None], cols[:, None, :]]  # (B, h, w, N)
-    crops = crops.permute(0, 3, 1, 2).reshape(images.shape[:-2] + (height, width))
+    batch = tuple(camera.batch_shape)
+    if len(batch) >= 2 and batch[0] == B:  # one camera per image: each takes its sample's window
+        lead = (B,) + (1,) * (len(batch) - 1)
+        new_camera = camera.crop(top.reshape(lead), left.reshape(lead), height, width)
+    else:
+        new_camera = camera.crop(top, left, height, width)
+    # one slice per sample (B small views and one copy): several times faster than a gather
+    windows = [images[b, ..., t : t + height, l : l + width] for b, (t, l) in enumerate(zip(top.tolist(), left.tolist()))]
+    crops = torch.stack(windows)
     return crops.contiguous(), new_camera, torch.stack([top, left], dim=-1)
 
 

@@ -177,3 +177,22 @@ def test_crop_validation():
         crop_image(torch.zeros(3, 10, 10), cam, 0, 0, 5, 5)
     with pytest.raises(ValueError, match="new_width"):
         cam.resize(10, 0)
+
+
+@given(B=st.integers(2, 4), T=st.integers(1, 3), seed=st.integers(0, 2**31 - 1))
+@settings(max_examples=20, deadline=None)
+def test_random_crop_with_one_camera_per_image(B, T, seed):
+    """A (B, T) camera (one per image of each sample): every image's camera takes its sample's window."""
+    base = cameras()[0]
+    K = base.intrinsics.expand(B, T, 3, 3).clone()
+    K[..., 0, 2] += torch.arange(B * T, dtype=K.dtype).reshape(B, T)  # a different principal point per image
+    cam = PinholeCamera(K, width=W, height=H)
+    img = torch.arange(B * T * H * W, dtype=torch.int64).reshape(B, T, 1, H, W)
+    crops, new_cam, offsets = random_crop(img, cam, 30, 40, generator=torch.Generator().manual_seed(seed))
+    assert new_cam.batch_shape == (B, T)
+    for b in range(B):
+        top, left = offsets[b].tolist()
+        assert torch.equal(crops[b], img[b, ..., top : top + 30, left : left + 40])
+        for t in range(T):
+            _, one = crop_image(img[b, t], PinholeCamera(K[b, t], width=W, height=H), top, left, 30, 40)
+            torch.testing.assert_close(new_cam.intrinsics[b, t], one.intrinsics, atol=0, rtol=0)

@@ -150,6 +150,45 @@ def test_random_crop_shared_over_history_and_consistent_with_intrinsics(dataset_
     assert all(torch.equal(x, y) for x, y in zip(a, b))  # reproducible under torch's seed
 
 
+def test_batched_fetch_equals_one_sample_at_a_time(dataset_root):
+    """``__getitems__`` (what a DataLoader calls per batch) returns the samples ``__getitem__`` returns: exactly
+    at evaluation (centre crop), and at training each sample's random window matches its own intrinsics."""
+    indices = [0, 10, 21, 25, 51, 53, -1]
+    sd = SequenceDataset(dataset_root, obs_steps=2, crop=(20, 24), train=False)
+    for one, batched in zip([sd[i] for i in indices], sd.__getitems__(indices)):
+        flat_one, flat_batched = _flatten(one), _flatten(batched)
+        assert flat_one.keys() == flat_batched.keys()
+        for key in flat_one:
+            assert torch.equal(flat_one[key], flat_batched[key]), key
+    train = SequenceDataset(dataset_root, obs_steps=2, crop=(20, 24), train=True, generator=torch.Generator().manual_seed(0))
+    windows = set()
+    for i, s in zip(indices, train.__getitems__(indices)):
+        e, t = train.locate(i)
+        for c in ("front", "wrist"):
+            rgb = s["obs"]["cameras"][c]["rgb"].numpy()
+            top, left = int(rgb[0, 1, 0, 0]), int(rgb[0, 2, 0, 0])
+            np.testing.assert_array_equal(rgb[:, 0, 0, 0], np.clip([t - 1, t], 0, None))  # its own steps
+            np.testing.assert_array_equal(rgb[:, 1, :, 0], top + np.arange(20)[None, :].repeat(2, 0))
+            np.testing.assert_array_equal(rgb[:, 2, 0, :], left + np.arange(24)[None, :].repeat(2, 0))
+            K = s["obs"]["cameras"][c]["intrinsics"].numpy()
+            np.testing.assert_allclose(K[:, 0, 2], (W - 1) / 2 - left)
+            np.testing.assert_allclose(K[:, 1, 2], (H - 1) / 2 - top)
+            windows.add((top, left))
+    assert len(windows) > 1  # a window per sample, not one per batch
+    with pytest.raises(IndexError, match="index"):
+        sd.__getitems__([0, len(sd)])
+
+
+def _flatten(sample, prefix=""):
+    out = {}
+    for k, v in sample.items():
+        if isinstance(v, dict):
+            out.update(_flatten(v, f"{prefix}{k}."))
+        else:
+            out[prefix + k] = v
+    return out
+
+
 def test_projection_lands_on_the_marked_pixel_after_crop_and_resize(tmp_path):
     """A world point marked in the image projects, with the sampler's K and extrinsics, onto the same mark."""
     rng = np.random.default_rng(0)

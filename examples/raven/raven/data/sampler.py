@@ -235,18 +235,17 @@ class SequenceDataset(torch.utils.data.Dataset):
                                       torch.from_numpy(params["distortion"][rows]), width=W, height=H, validate=False)
 
     def _resize_and_crop(self, frames: np.ndarray, camera: CameraModel) -> tuple[torch.Tensor, CameraModel]:
-        """``uint8[To, H, W, 3]`` frames and their camera (batch ``(To,)``) -> ``uint8[To, 3, h, w]`` and its camera.
+        """``uint8[B, To, H, W, 3]`` frames and their camera (batch ``(B, To)``) -> ``uint8[B, To, 3, h, w]`` and its camera.
 
-        Resized first (if ``resize``), then cropped: the centred window at evaluation, a random one at
-        training, the same for every history step.
+        Resized first (if ``resize``), then cropped: the centred window at evaluation, a random one
+        per sample at training, the same for every history step of the sample.
         """
-        images = torch.from_numpy(frames).permute(0, 3, 1, 2)  # (To, 3, H, W), a view
+        images = torch.from_numpy(frames).permute(0, 1, 4, 2, 3)  # (B, To, 3, H, W), a view
         if self.resize is not None:
             images, camera = resize_image(images, camera, *self.resize)
         if self.crop is not None:
             if self.train:
-                crops, camera, _ = random_crop(images[None], camera, *self.crop, generator=self._worker_generator())
-                images = crops[0]
+                images, camera, _ = random_crop(images, camera, *self.crop, generator=self._worker_generator())
             else:
                 images, camera = center_crop(images, camera, *self.crop)
         return images.contiguous(), camera
@@ -273,40 +272,58 @@ class SequenceDataset(torch.utils.data.Dataset):
         return frames[steps]
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        n = len(self)
-        if not -n <= index < n:
-            raise IndexError(f"index: expected -{n} <= index < {n}, got {index}")
-        j, t = (int(x) for x in self._index[index])
-        T = int(self.episode_lengths[j])
-        off = int(self._offsets[j])
-        obs_t = np.clip(np.arange(t - self.obs_steps + 1, t + 1), 0, T - 1)
-        act_raw = np.arange(t, t + self.action_steps)
-        act_t = np.minimum(act_raw, T - 1)
-        is_pad = act_raw > T - 1
+        return self.__getitems__([index])[0]
 
-        ep = self.episodes[j]
-        cameras = {}
+    def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
+        """The samples at ``indices``, a list of sample dicts (what a ``DataLoader`` fetches for one batch).
+
+        The frames of each camera are resized and cropped for all the samples at once, by one image
+        operation on ``(B, To, 3, H, W)`` with one camera model of batch ``(B, To)``: the
+        per-sample work of building a camera model and cropping is most of the loading time otherwise.
+        """
+        n = len(self)
+        episodes, times, obs_steps, obs_rows, act_rows, pads = [], [], [], [], [], []
+        for index in indices:
+            index = int(index)
+            if not -n <= index < n:
+                raise IndexError(f"index: expected -{n} <= index < {n}, got {index}")
+            j, t = (int(x) for x in self._index[index])
+            T, off = int(self.episode_lengths[j]), int(self._offsets[j])
+            act_raw = np.arange(t, t + self.action_steps)
+            episodes.append(self.episodes[j])
+            times.append(t)
+            obs_t = np.clip(np.arange(t - self.obs_steps + 1, t + 1), 0, T - 1)  # steps of the episode
+            obs_steps.append(obs_t)
+            obs_rows.append(off + obs_t)
+            act_rows.append(off + np.minimum(act_raw, T - 1))
+            pads.append(act_raw > T - 1)
+        obs_rows_b = np.stack(obs_rows)  # (B, To) rows of the preloaded streams
+        act_rows_b = np.stack(act_rows)  # (B, Ta)
+
+        per_camera = {}
         for c in self.camera_names:
-            frames = self._read_rgb(ep, c, obs_t)  # [To, H, W, 3]
-            rgb, camera = self._resize_and_crop(frames, self._camera(c, off + obs_t))
-            cameras[c] = {
+            frames = np.stack([self._read_rgb(e, c, steps) for e, steps in zip(episodes, obs_steps)])  # (B, To, H, W, 3)
+            rgb, camera = self._resize_and_crop(frames, self._camera(c, obs_rows_b))
+            per_camera[c] = {
                 "rgb": rgb,
                 "intrinsics": camera.intrinsics.to(torch.float32),
-                "extrinsics": torch.from_numpy(self._cam_params[c]["extrinsics"][off + obs_t].astype(np.float32)),
-                "distortion": torch.from_numpy(self._cam_params[c]["distortion"][off + obs_t].astype(np.float32)),
+                "extrinsics": torch.from_numpy(self._cam_params[c]["extrinsics"][obs_rows_b].astype(np.float32)),
+                "distortion": torch.from_numpy(self._cam_params[c]["distortion"][obs_rows_b].astype(np.float32)),
             }
-        robots = {
-            a: {k: torch.from_numpy(v[off + obs_t].astype(np.float32)) for k, v in f.items()}
-            for a, f in self._low["robots"].items()
-        }
-        actions = {
-            a: {k: torch.from_numpy(v[off + act_t].astype(np.float32)) for k, v in f.items()}
-            for a, f in self._low["actions"].items()
-        }
-        return {
-            "obs": {"cameras": cameras, "robots": robots},
-            "action": actions,
-            "action_is_pad": torch.from_numpy(is_pad),
-            "episode": torch.tensor(ep, dtype=torch.long),  # the dataset's episode number (names a bad batch)
-            "t": torch.tensor(t, dtype=torch.long),
-        }
+        robots = {a: {k: torch.from_numpy(v[obs_rows_b].astype(np.float32)) for k, v in f.items()}
+                  for a, f in self._low["robots"].items()}
+        actions = {a: {k: torch.from_numpy(v[act_rows_b].astype(np.float32)) for k, v in f.items()}
+                   for a, f in self._low["actions"].items()}
+        return [
+            {
+                "obs": {
+                    "cameras": {c: {k: v[b] for k, v in fields.items()} for c, fields in per_camera.items()},
+                    "robots": {a: {k: v[b] for k, v in f.items()} for a, f in robots.items()},
+                },
+                "action": {a: {k: v[b] for k, v in f.items()} for a, f in actions.items()},
+                "action_is_pad": torch.from_numpy(pads[b]),
+                "episode": torch.tensor(e, dtype=torch.long),  # the dataset's episode number (names a bad batch)
+                "t": torch.tensor(t, dtype=torch.long),
+            }
+            for b, (e, t) in enumerate(zip(episodes, times))
+        ]
