@@ -18,6 +18,10 @@ forward, backward, AdamW, EMA) on the same data, one change at a time:
     frames cached in memory (``data.cache_frames``);
 ``+ strides``
     ``model.backbone_strides = (2, 2, 2, 1)`` (the first ResNet stage at a quarter of the pixels);
+``+ batched crops``
+    the DataLoader fetches a whole batch through ``SequenceDataset.__getitems__`` (one crop and one
+    camera model per camera and batch); every row above fetches one sample at a time, as the
+    sampler did before;
 ``k=8``
     the same with eight draws;
 ``after``
@@ -58,14 +62,31 @@ CONFIGS = {
                 "model.backbone_strides=1,2,2,2"],
     "+ strides": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
                   "model.backbone_strides=2,2,2,1"],
+    "+ batched crops": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
+                        "model.backbone_strides=2,2,2,1"],
     "k=8": ["model.n_obs_steps=1", "flow.samples_per_observation=8", "data.cache_frames=true",
             "model.backbone_strides=2,2,2,1"],
     "after": [],
 }
+PER_SAMPLE_FETCH = ("before", "one step", "+ k=4", "+ cache", "+ strides")  # the sampler before batched crops
 STAGES = ("load", "encode", "decode+loss", "backward", "optimizer+EMA")
 
 
-def time_config(dataset: str, overrides: list[str], batches: int, warmup: int, batch_size: int) -> dict[str, float]:
+class OneSampleAtATime(torch.utils.data.Dataset):
+    """``dataset`` without its ``__getitems__``: the DataLoader fetches (and crops) one sample at a time."""
+
+    def __init__(self, dataset: torch.utils.data.Dataset) -> None:
+        self.dataset = dataset
+
+    def __len__(self) -> int:
+        return len(self.dataset)  # type: ignore[arg-type]
+
+    def __getitem__(self, index: int) -> dict:
+        return self.dataset[index]
+
+
+def time_config(dataset: str, overrides: list[str], batches: int, warmup: int, batch_size: int,
+                per_sample_fetch: bool = False) -> dict[str, float]:
     """Median seconds per stage of one training step."""
     cfg = preset("cpu-small")
     cfg.data.dataset = dataset
@@ -79,7 +100,8 @@ def time_config(dataset: str, overrides: list[str], batches: int, warmup: int, b
     fit_statistics(model, train_set, max_samples=256, seed=0)
     optimizer = torch.optim.AdamW(model.parameters(), lr=cfg.train.lr)
     ema = EMA(model, cfg.train.ema_power, cfg.train.ema_max_decay)
-    loader = torch.utils.data.DataLoader(train_set, batch_size=batch_size, shuffle=True, drop_last=True,
+    source = OneSampleAtATime(train_set) if per_sample_fetch else train_set
+    loader = torch.utils.data.DataLoader(source, batch_size=batch_size, shuffle=True, drop_last=True,
                                          generator=torch.Generator().manual_seed(0))
     times: dict[str, list[float]] = {s: [] for s in STAGES}
     it = iter(loader)
@@ -136,13 +158,14 @@ def main(argv: list[str] | None = None) -> dict[str, dict[str, float]]:
             from raven.synthetic import write_synthetic_dataset
 
             dataset = str(write_synthetic_dataset(Path(tmp) / "synthetic", episodes=6, seed=0, steps=40))
-        results = {name: time_config(dataset, o, a.batches, a.warmup, batch_size) for name, o in CONFIGS.items()}
+        results = {name: time_config(dataset, o, a.batches, a.warmup, batch_size, name in PER_SAMPLE_FETCH)
+                   for name, o in CONFIGS.items()}
     total = {name: sum(r.values()) for name, r in results.items()}
     print(f"cpu-small training step, batch {batch_size}, {torch.get_num_threads()} threads, "
           f"{'synthetic data' if a.dataset is None else a.dataset} (median seconds of {a.batches} steps)")
-    print(f"{'config':11}" + "".join(f"{s:>15}" for s in STAGES) + f"{'step':>9}{'ratio':>7}")
+    print(f"{'config':16}" + "".join(f"{s:>15}" for s in STAGES) + f"{'step':>9}{'ratio':>7}")
     for name, r in results.items():
-        print(f"{name:11}" + "".join(f"{r[s]:15.3f}" for s in STAGES) + f"{total[name]:9.3f}{total[name] / total['before']:7.2f}")
+        print(f"{name:16}" + "".join(f"{r[s]:15.3f}" for s in STAGES) + f"{total[name]:9.3f}{total[name] / total['before']:7.2f}")
     return results
 
 

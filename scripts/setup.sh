@@ -42,9 +42,11 @@ if [[ -n $missing || ! -f $stamp ]]; then
   extras=$(printf '%s\n' ${installed//,/ } ${wanted//,/ } | sort -u | paste -sd, -)
   echo "[setup] installing geotok[$extras]"
   .venv/bin/python -m pip install -q --upgrade pip
+  # --no-compile: no byte-compiling of every installed module (most of torch's install time); Python
+  # compiles what it imports, once, on first import.
   # The CPU wheel first, so that torch>=2.1 below is already satisfied (no multi-GB CUDA build).
-  .venv/bin/python -m pip install -q "torch==${GEOTOK_TORCH_VERSION:-2.13.0}"
-  .venv/bin/python -m pip install -q -e ".[$extras]"
+  .venv/bin/python -m pip install -q --no-compile "torch==${GEOTOK_TORCH_VERSION:-2.13.0}"
+  .venv/bin/python -m pip install -q --no-compile -e ".[$extras]"
   printf '%s' "$extras" > "$stamp"
 fi
 echo "[setup] ready: $(.venv/bin/python -c 'import torch, geotok; print("torch", torch.__version__, "geotok", geotok.__version__)')"
