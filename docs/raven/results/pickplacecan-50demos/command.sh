@@ -1,0 +1,10 @@
+#!/usr/bin/env bash
+# How this directory was made (2026-12-17, the 2-core CPU, both trainings at once, one thread each; commit 33b98c0).
+# Both trainings were paused together for 151 s to time two configurations on a quiet machine; their metrics.csv
+# `seconds` include that pause (RAVEN trained 42.1 min, bc 43.5 min without it).
+export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl OMP_NUM_THREADS=1
+python examples/raven/collect.py --task PickPlaceCan --episodes 50 --out runs/pickplacecan/data/PickPlaceCan --workers 2 --seed 0
+python examples/raven/experiment.py --tasks PickPlaceCan --demos 50 --policies raven bc \
+  --conditions nominal world-frame --train-steps 6000 --batch-size 32 \
+  --policy-steps bc=5200 --policy-set raven:flow.samples_per_observation=8 bc:train.batch_size=64 \
+  --eval-episodes 50 --workers 2 --jobs 2 --videos 1 --out runs/pickplacecan
