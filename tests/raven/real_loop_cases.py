@@ -24,9 +24,11 @@ pytestmark = pytest.mark.sim
 
 ROOT = Path(__file__).resolve().parents[2]
 SIZE = 64
-# around the UR5e's start pose in robosuite's Lift scene (TCP at about (-0.23, -0.02, 0.98))
+# around the UR5e's start pose in robosuite's Lift scene (TCP at about (-0.23, -0.02, 0.98)); frame age and sync
+# limits generous, since a loaded CI machine can starve the simulated cameras' threads for seconds (a 5.4 s old frame
+# was seen): the stale-frame and out-of-sync stops are tested below with limits of their own
 LIMITS = SafetyLimits(workspace_min=(-0.45, -0.3, 0.85), workspace_max=(0.1, 0.3, 1.05), max_translation_per_step=0.02,
-                      max_rotation_per_step=0.1, stale_frame_timeout_s=2.0, sync_tolerance_s=0.5)
+                      max_rotation_per_step=0.1, stale_frame_timeout_s=30.0, sync_tolerance_s=10.0)
 
 
 @pytest.fixture(scope="module")

@@ -179,6 +179,20 @@ def test_batched_fetch_equals_one_sample_at_a_time(dataset_root):
         sd.__getitems__([0, len(sd)])
 
 
+def test_a_subclass_that_overrides_getitem_keeps_it_in_batches(dataset_root):
+    """The DataLoader calls ``__getitems__``; a subclass that changes single samples must still be what it loads."""
+
+    class Marked(SequenceDataset):
+        def __getitem__(self, index):
+            item = super().__getitem__(index)
+            item["t"] = torch.tensor(-1)
+            return item
+
+    sd = Marked(dataset_root, obs_steps=1, crop=(20, 24), train=False)
+    batch = next(iter(torch.utils.data.DataLoader(sd, batch_size=5)))
+    assert torch.equal(batch["t"], torch.full((5,), -1))
+
+
 def _flatten(sample, prefix=""):
     out = {}
     for k, v in sample.items():

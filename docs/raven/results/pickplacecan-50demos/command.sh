@@ -8,3 +8,7 @@ python examples/raven/experiment.py --tasks PickPlaceCan --demos 50 --policies r
   --conditions nominal world-frame --train-steps 6000 --batch-size 32 \
   --policy-steps bc=5200 --policy-set raven:flow.samples_per_observation=8 bc:train.batch_size=64 \
   --eval-episodes 50 --workers 2 --jobs 2 --videos 1 --out runs/pickplacecan
+# and, on the RAVEN checkpoint, executing 12 of the 16 predicted steps instead of 8 (run while CI shared the cores):
+python examples/raven/eval.py --checkpoint runs/pickplacecan/runs/raven-PickPlaceCan-50demos --task PickPlaceCan \
+  --episodes 50 --workers 1 --videos 0 --seed 100000 --set model.n_action_steps=12 \
+  --out runs/pickplacecan/runs/raven-PickPlaceCan-50demos/eval-PickPlaceCan-nominal-exec12

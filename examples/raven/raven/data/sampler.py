@@ -272,7 +272,7 @@ class SequenceDataset(torch.utils.data.Dataset):
         return frames[steps]
 
     def __getitem__(self, index: int) -> dict[str, Any]:
-        return self.__getitems__([index])[0]
+        return self._fetch([index])[0]
 
     def __getitems__(self, indices: Sequence[int]) -> list[dict[str, Any]]:
         """The samples at ``indices``, a list of sample dicts (what a ``DataLoader`` fetches for one batch).
@@ -280,7 +280,14 @@ class SequenceDataset(torch.utils.data.Dataset):
         The frames of each camera are resized and cropped for all the samples at once, by one image
         operation on ``(B, To, 3, H, W)`` with one camera model of batch ``(B, To)``: the
         per-sample work of building a camera model and cropping is most of the loading time otherwise.
+        A subclass that overrides ``__getitem__`` keeps it: its batches are fetched one sample at a time.
         """
+        if type(self).__getitem__ is not SequenceDataset.__getitem__:
+            return [self[int(i)] for i in indices]
+        return self._fetch(indices)
+
+    def _fetch(self, indices: Sequence[int]) -> list[dict[str, Any]]:
+        """The samples at ``indices``, their crops made for all of them at once (see :meth:`__getitems__`)."""
         n = len(self)
         episodes, times, obs_steps, obs_rows, act_rows, pads = [], [], [], [], [], []
         for index in indices:
