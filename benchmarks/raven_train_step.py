@@ -51,6 +51,8 @@ from raven.config import apply_overrides, preset  # noqa: E402
 from raven.policies import build_model, fit_statistics  # noqa: E402
 from raven.training import EMA, build_datasets, describe_dataset  # noqa: E402
 
+STRIDES = ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
+           "model.backbone_strides=2,2,2,1"]
 CONFIGS = {
     "before": ["model.n_obs_steps=2", "flow.samples_per_observation=1", "data.cache_frames=false",
                "model.backbone_strides=1,2,2,2"],
@@ -60,10 +62,8 @@ CONFIGS = {
               "model.backbone_strides=1,2,2,2"],
     "+ cache": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
                 "model.backbone_strides=1,2,2,2"],
-    "+ strides": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
-                  "model.backbone_strides=2,2,2,1"],
-    "+ batched crops": ["model.n_obs_steps=1", "flow.samples_per_observation=4", "data.cache_frames=true",
-                        "model.backbone_strides=2,2,2,1"],
+    "+ strides": STRIDES,
+    "+ batched crops": STRIDES,  # the same configuration, fetched a batch at a time
     "k=8": ["model.n_obs_steps=1", "flow.samples_per_observation=8", "data.cache_frames=true",
             "model.backbone_strides=2,2,2,1"],
     "after": [],

@@ -86,11 +86,9 @@ def random_crop(
     top = torch.randint(0, camera.height - height + 1, (B,), generator=generator)
     left = torch.randint(0, camera.width - width + 1, (B,), generator=generator)
     batch = tuple(camera.batch_shape)
-    if len(batch) >= 2 and batch[0] == B:  # one camera per image: each takes its sample's window
-        lead = (B,) + (1,) * (len(batch) - 1)
-        new_camera = camera.crop(top.reshape(lead), left.reshape(lead), height, width)
-    else:
-        new_camera = camera.crop(top, left, height, width)
+    # offsets on the camera's leading (sample) dimension; a camera of another batch shape broadcasts with (B,)
+    lead = (B,) + (1,) * (len(batch) - 1) if len(batch) >= 2 and batch[0] == B else (B,)
+    new_camera = camera.crop(top.reshape(lead), left.reshape(lead), height, width)
     # one slice per sample (B small views and one copy): several times faster than a gather
     windows = [images[b, ..., t : t + height, l : l + width] for b, (t, l) in enumerate(zip(top.tolist(), left.tolist()))]
     crops = torch.stack(windows)

@@ -289,23 +289,19 @@ class SequenceDataset(torch.utils.data.Dataset):
     def _fetch(self, indices: Sequence[int]) -> list[dict[str, Any]]:
         """The samples at ``indices``, their crops made for all of them at once (see :meth:`__getitems__`)."""
         n = len(self)
-        episodes, times, obs_steps, obs_rows, act_rows, pads = [], [], [], [], [], []
-        for index in indices:
-            index = int(index)
-            if not -n <= index < n:
-                raise IndexError(f"index: expected -{n} <= index < {n}, got {index}")
-            j, t = (int(x) for x in self._index[index])
-            T, off = int(self.episode_lengths[j]), int(self._offsets[j])
-            act_raw = np.arange(t, t + self.action_steps)
-            episodes.append(self.episodes[j])
-            times.append(t)
-            obs_t = np.clip(np.arange(t - self.obs_steps + 1, t + 1), 0, T - 1)  # steps of the episode
-            obs_steps.append(obs_t)
-            obs_rows.append(off + obs_t)
-            act_rows.append(off + np.minimum(act_raw, T - 1))
-            pads.append(act_raw > T - 1)
-        obs_rows_b = np.stack(obs_rows)  # (B, To) rows of the preloaded streams
-        act_rows_b = np.stack(act_rows)  # (B, Ta)
+        wanted = np.array([int(i) for i in indices], dtype=np.int64)
+        bad = wanted[(wanted < -n) | (wanted >= n)]
+        if bad.size:
+            raise IndexError(f"index: expected -{n} <= index < {n}, got {int(bad[0])}")
+        j, times = self._index[wanted].T  # (B,) episode positions and steps
+        last = (self.episode_lengths[j] - 1)[:, None]
+        off = self._offsets[j][:, None]
+        obs_steps = np.clip(times[:, None] + np.arange(1 - self.obs_steps, 1), 0, last)  # (B, To) steps of each episode
+        act_raw = times[:, None] + np.arange(self.action_steps)  # (B, Ta)
+        pads = act_raw > last
+        obs_rows_b = off + obs_steps  # (B, To) rows of the preloaded streams
+        act_rows_b = off + np.minimum(act_raw, last)  # (B, Ta)
+        episodes = [self.episodes[int(k)] for k in j]
 
         per_camera = {}
         for c in self.camera_names:
@@ -332,5 +328,5 @@ class SequenceDataset(torch.utils.data.Dataset):
                 "episode": torch.tensor(e, dtype=torch.long),  # the dataset's episode number (names a bad batch)
                 "t": torch.tensor(t, dtype=torch.long),
             }
-            for b, (e, t) in enumerate(zip(episodes, times))
+            for b, (e, t) in enumerate(zip(episodes, times.tolist()))
         ]
