@@ -46,6 +46,13 @@ class EvalSettings:
         videos: how many of the first episodes to record.
         video_dir: where videos go.
         device: torch device of the policy.
+        policy_loader: ``module:function`` that loads the policy in each worker,
+            ``(checkpoint, device=..., overrides=...) -> policy``.
+        overrides: inference settings changed at loading (``section.field=value``).
+        env_factory: ``module:function`` that builds each worker's environment, ``(settings, cameras) -> env``.
+        render_retries: how many times an episode whose frames could not be rendered
+            (:class:`raven.sim.cameras.RenderError`, a broken render context) runs again from its seed, in a
+            rebuilt environment, before the evaluation fails.
     """
 
     checkpoint: str
@@ -65,6 +72,8 @@ class EvalSettings:
     device: str = "cpu"
     policy_loader: str = "raven.eval.rollout:load_policy_from_checkpoint"
     overrides: tuple[str, ...] = ()
+    env_factory: str = "raven.eval.rollout:make_eval_env"
+    render_retries: int = 2
 
 
 @dataclass
@@ -91,7 +100,8 @@ def _resolve(spec: str) -> Callable[..., Any]:
     return getattr(importlib.import_module(module), name)
 
 
-def _make_env(settings: EvalSettings, cameras: list[str] | None) -> Any:
+def make_eval_env(settings: EvalSettings, cameras: list[str] | None) -> Any:
+    """The robosuite environment of ``settings`` (its task, robots, image size), rendering ``cameras``."""
     from raven.sim.env import make
 
     return make(settings.task, robots=settings.robots, cameras=cameras, height=settings.height, width=settings.width, render=True)
@@ -190,19 +200,41 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
             policy = loader(settings.checkpoint, device=settings.device, overrides=tuple(settings.overrides))
         else:
             policy = loader(settings.checkpoint, device=settings.device)
-        cameras = settings.cameras or _policy_cameras(policy)
-        env = _make_env(settings, cameras)
-        if settings.world_frame:
-            from raven.sim.world_frame import WorldFrameWrapper
+        from raven.sim.cameras import RenderError
 
-            env = WorldFrameWrapper(env, rng=np.random.default_rng(settings.base_seed + indices[0] if indices else 0))
-        perturber = _viewpoint_perturber() if settings.viewpoint else None
+        cameras = settings.cameras or _policy_cameras(policy)
+        make_env = _resolve(settings.env_factory)
+        world_rng = np.random.default_rng(settings.base_seed + indices[0] if indices else 0)
+
+        def build_env() -> tuple[Any, Any]:
+            built = make_env(settings, cameras)
+            if settings.world_frame:
+                from raven.sim.world_frame import WorldFrameWrapper
+
+                built = WorldFrameWrapper(built, rng=world_rng)  # one stream of world frames per worker
+            return built, (_viewpoint_perturber() if settings.viewpoint else None)
+
+        env, perturber = build_env()
         max_steps = settings.max_steps or env.horizon
         for i in indices:
             video_path = None
             if i < settings.videos and settings.video_dir:
                 video_path = Path(settings.video_dir) / f"episode_{i:03d}_seed{settings.base_seed + i}.mp4"
-            result = run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path, perturber=perturber)
+            for attempt in range(settings.render_retries + 1):
+                try:
+                    result = run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path,
+                                         perturber=perturber)
+                    break
+                except RenderError:
+                    # A broken render context: the seeded episode runs again in a rebuilt environment (the same
+                    # scene and policy noise; in a moved world frame, the worker's next frame of its stream).
+                    if attempt == settings.render_retries:
+                        raise
+                    env.close()
+                    env = None
+                    env, perturber = build_env()
+            if attempt:
+                result.extra["render_retries"] = attempt
             results.put(("ok", i, asdict(result)))
     except BaseException as exc:  # report, then let the parent fail loudly
         from raven.cli import EXPECTED_ERRORS
@@ -227,6 +259,8 @@ def evaluate(settings: EvalSettings, progress: bool = True) -> list[EpisodeResul
 
     if settings.episodes <= 0:
         raise ValueError(f"episodes must be positive, got {settings.episodes}")
+    if settings.render_retries < 0:
+        raise ValueError(f"render_retries: expected a number >= 0, got {settings.render_retries}")
     if settings.policy_loader == EvalSettings.policy_loader:  # a missing checkpoint is named here, not in a worker
         from raven.checkpoint import latest_checkpoint
 

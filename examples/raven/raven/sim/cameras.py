@@ -22,6 +22,7 @@ import numpy as np
 
 __all__ = [
     "CORRUPT_FRAME_THRESHOLD",
+    "RenderError",
     "camera_extrinsics",
     "camera_intrinsics",
     "camera_names_in_model",
@@ -35,6 +36,13 @@ __all__ = [
 #: Mean absolute difference between neighbouring pixels above which a frame is taken for pure noise. Normal
 #: rendered frames score 1-5, noise frames (seen rarely with EGL on Mesa llvmpipe) score far above.
 CORRUPT_FRAME_THRESHOLD: float = 40.0
+
+
+class RenderError(RuntimeError):
+    """Every re-render of a camera's frame came out corrupted: the render context is broken.
+
+    The evaluation rebuilds its environment and runs the seeded episode again (:mod:`raven.eval.rollout`).
+    """
 
 
 def _check_size(height: Any, width: Any) -> tuple[int, int]:
@@ -183,7 +191,7 @@ def render_rgb(
         uint8 (H, W, 3), contiguous.
 
     Raises:
-        RuntimeError: if every attempt gave a corrupted frame.
+        RenderError: if every attempt gave a corrupted frame.
     """
     height, width = _check_size(height, width)
     _camera_id(sim, camera_name)
@@ -203,7 +211,7 @@ def render_rgb(
         roughness = frame_roughness(img)
         if roughness <= threshold:
             return np.ascontiguousarray(img[::-1])
-    raise RuntimeError(
+    raise RenderError(
         f"camera {camera_name!r}: {max_retries + 1} rendered frames in a row were corrupted "
         f"(neighbour difference {roughness:.1f} > {threshold})"
     )
