@@ -12,3 +12,15 @@ python examples/raven/experiment.py --tasks PickPlaceCan --demos 50 --policies r
 python examples/raven/eval.py --checkpoint runs/pickplacecan/runs/raven-PickPlaceCan-50demos --task PickPlaceCan \
   --episodes 50 --workers 1 --videos 0 --seed 100000 --set model.n_action_steps=12 \
   --out runs/pickplacecan/runs/raven-PickPlaceCan-50demos/eval-PickPlaceCan-nominal-exec12
+# and, a second session (94d980d; flow5 with the render retry of the next commit), the same checkpoint on 50 other
+# seeds (200000-200049), to confirm the settings chosen on the first 50: 8 executed steps (the preset), 12, 12 in a
+# moved world frame, and 5 flow steps instead of 10:
+for s in "exec8:" "exec12:model.n_action_steps=12" "flow5:flow.num_steps=5"; do
+  n=${s%%:*}; o=${s#*:}
+  python examples/raven/eval.py --checkpoint runs/pickplacecan/runs/raven-PickPlaceCan-50demos --task PickPlaceCan \
+    --episodes 50 --seed 200000 --workers 2 --videos 0 ${o:+--set $o} \
+    --out runs/pickplacecan/runs/raven-PickPlaceCan-50demos/eval-PickPlaceCan-seeds200000-$n
+done
+python examples/raven/eval.py --checkpoint runs/pickplacecan/runs/raven-PickPlaceCan-50demos --task PickPlaceCan \
+  --episodes 50 --seed 200000 --workers 2 --videos 0 --world-frame --set model.n_action_steps=12 \
+  --out runs/pickplacecan/runs/raven-PickPlaceCan-50demos/eval-PickPlaceCan-seeds200000-exec12-world-frame
