@@ -23,6 +23,7 @@ from typing import Any, Callable
 import numpy as np
 
 from raven.errors import UserError, WorkerError, WorkerUserError
+from raven.sim.cameras import RenderError  # numpy only: importing it does not import robosuite
 
 __all__ = ["EvalSettings", "EpisodeResult", "run_episode", "evaluate", "load_policy_from_checkpoint"]
 
@@ -200,8 +201,6 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
             policy = loader(settings.checkpoint, device=settings.device, overrides=tuple(settings.overrides))
         else:
             policy = loader(settings.checkpoint, device=settings.device)
-        from raven.sim.cameras import RenderError
-
         cameras = settings.cameras or _policy_cameras(policy)
         make_env = _resolve(settings.env_factory)
         world_rng = np.random.default_rng(settings.base_seed + indices[0] if indices else 0)
@@ -231,7 +230,7 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
                     if attempt == settings.render_retries:
                         raise
                     env.close()
-                    env = None
+                    env = None  # closed: if the rebuild fails, `finally` has nothing left to close
                     env, perturber = build_env()
             if attempt:
                 result.extra["render_retries"] = attempt
