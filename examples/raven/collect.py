@@ -41,6 +41,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--no-fast-render", action="store_true", help="keep MuJoCo's multisampling (slower)")
     parser.add_argument("--compression", choices=["gzip", "lzf", "none"], default="gzip")
     parser.add_argument("--viewpoint", action="store_true", help="orbit the agent-view camera at every reset (+-40 yaw, +-20 pitch)")
+    parser.add_argument("--render-retries", type=int, default=2,
+                        help="reruns of an episode whose frames cannot be rendered, in a rebuilt environment")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
@@ -68,6 +70,7 @@ def main(argv: list[str] | None = None) -> int:
         compression=None if args.compression == "none" else args.compression,
         progress=not args.no_progress,
         viewpoint=args.viewpoint,
+        render_retries=args.render_retries,
     )
     tried = len(result.outcomes)
     print(
@@ -77,6 +80,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     if result.failed_seeds:
         print(f"failed seeds: {result.failed_seeds}")
+    retried = [o.seed for o in result.outcomes if o.render_retries]
+    if retried:
+        print(f"seeds rerun in a rebuilt environment after a render failure: {retried}")
     return 0 if result.total >= args.episodes else 1
 
 

@@ -137,3 +137,59 @@ def test_a_seed_claimed_by_another_collection_is_not_collected_twice(tmp_path):
     assert second.total == 2
     keys = DatasetWriter(out).episode_keys()
     assert keys == {"seed:10", "seed:12"}
+
+
+def _break_first_env(monkeypatch, *, always: bool = False) -> list[tuple[int, object]]:
+    """Make ``run_episode`` raise :class:`RenderError` after a few recorded steps of seed 10 in the first
+    environment built (or in every one with ``always``), as a broken EGL context does; returns the
+    ``(seed, env)`` of every episode started (the environments kept: no id is reused)."""
+    import raven.sim.experts as experts
+    from raven.sim.cameras import RenderError
+
+    real_run_episode = experts.run_episode
+    started: list[tuple[int, object]] = []
+
+    def flaky_run_episode(env, seed, *, on_step=None, **kwargs):
+        started.append((seed, env))
+        broken = seed == 10 and (always or all(e is env for _, e in started))
+
+        def step(obs, action):
+            on_step(obs, action)
+            if broken and step.count == 3:
+                raise RenderError("camera 'agentview': 4 rendered frames in a row were corrupted (test)")
+            step.count += 1
+
+        step.count = 0
+        return real_run_episode(env, seed, on_step=step, **kwargs)
+
+    monkeypatch.setattr(experts, "run_episode", flaky_run_episode)
+    return started
+
+
+def test_an_episode_whose_frames_cannot_be_rendered_is_collected_again_in_a_rebuilt_environment(tmp_path, monkeypatch):
+    started = _break_first_env(monkeypatch)
+    out = tmp_path / "lift"
+    result = collect("Lift", 2, out, workers=0, height=H, width=W, seed=10, progress=False, render_retries=1)
+    assert result.written == 2 and existing_seeds(out) == {10, 11}
+    assert [s for s, _ in started] == [10, 10, 11]
+    assert started[0][1] is not started[1][1] and started[1][1] is started[2][1]  # the rerun ran in a new environment, which stayed
+    assert [(o.seed, o.render_retries) for o in result.outcomes] == [(10, 1), (11, 0)]
+    with EpisodeDataset(out) as ds:
+        metas = {ds.episode_metadata(i)["seed"]: ds.episode_metadata(i) for i in range(len(ds))}
+        assert metas[10]["render_retries"] == 1 and "render_retries" not in metas[11]
+        steps = {ds.episode_metadata(i)["seed"]: ds.load_episode(i).num_steps for i in range(len(ds))}
+        assert steps[10] == metas[10]["num_steps"] > 3  # the whole rerun, not the discarded partial episode
+
+
+def test_an_episode_that_never_renders_fails_the_collection_after_its_retries(tmp_path, monkeypatch):
+    from raven.sim.cameras import RenderError
+
+    started = _break_first_env(monkeypatch, always=True)
+    out = tmp_path / "lift"
+    with pytest.raises(RenderError, match="corrupted"):
+        collect("Lift", 1, out, workers=0, height=H, width=W, seed=10, progress=False, render_retries=2)
+    assert [s for s, _ in started] == [10, 10, 10]
+    assert len({id(e) for _, e in started}) == 3  # three environments, all alive in `started`
+    assert existing_seeds(out) == set()  # nothing of the broken episode was kept
+    with pytest.raises(ValueError, match="render_retries"):
+        collect("Lift", 1, out, workers=0, render_retries=-1, progress=False)

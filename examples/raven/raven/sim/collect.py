@@ -23,6 +23,8 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from raven.sim.cameras import RenderError  # numpy only: importing it does not import robosuite
+
 __all__ = ["CollectResult", "EpisodeOutcome", "collect", "existing_seeds"]
 
 
@@ -37,6 +39,7 @@ class EpisodeOutcome:
     seconds: float
     corrupted_frames: int = 0
     skipped: bool = False  # another writer holds (or claimed) this seed: nothing was written
+    render_retries: int = 0  # times the episode ran again in a rebuilt environment after a RenderError
 
 
 @dataclass
@@ -100,6 +103,14 @@ def _worker_init(config: dict[str, Any]) -> None:
         if p not in sys.path:
             sys.path.insert(0, p)
     from raven.data import DatasetWriter
+
+    _build_env(config)
+    _WORKER["writer"] = DatasetWriter(config["out"], compression=config["compression"])
+    _WORKER["config"] = config
+
+
+def _build_env(config: dict[str, Any]) -> None:
+    """Build this worker's environment (and its viewpoint perturber) into ``_WORKER``."""
     from raven.sim.env import RavenSimEnv
 
     env = RavenSimEnv(
@@ -114,12 +125,11 @@ def _worker_init(config: dict[str, Any]) -> None:
         fast_render=config["fast_render"],
     )
     _WORKER["env"] = env
+    _WORKER.pop("perturber", None)
     if config.get("viewpoint"):
         from raven.sim.viewpoint import agentview_perturber
 
         _WORKER["perturber"] = agentview_perturber(env)
-    _WORKER["writer"] = DatasetWriter(config["out"], compression=config["compression"])
-    _WORKER["config"] = config
 
 
 def _worker_configure(config: dict[str, Any]) -> None:
@@ -135,20 +145,35 @@ def _worker_run(seed: int) -> EpisodeOutcome:
     if "env" not in _WORKER:
         _worker_init(_WORKER["pending_config"])
 
-    env = _WORKER["env"]
     writer = _WORKER["writer"]
     config = _WORKER["config"]
     start = time.perf_counter()
     if not writer.claim(seed_key(seed)):  # another collection wrote it or is running it
         return EpisodeOutcome(seed=int(seed), success=False, steps=0, index=None, seconds=0.0, skipped=True)
     try:
-        return _run_claimed(env, writer, config, seed, start)
+        retries = config.get("render_retries", 2)
+        for attempt in range(retries + 1):
+            try:
+                outcome = _run_claimed(_WORKER["env"], writer, config, seed, start, attempt)
+                break
+            except RenderError:
+                # A broken render context (every re-render corrupted): the episode was discarded; it runs again
+                # from its seed in a rebuilt environment, as evaluation does.
+                if attempt == retries:
+                    raise
+                broken = _WORKER.pop("env")
+                broken.close()
+                _build_env(config)
+        outcome.render_retries = attempt
+        return outcome
     finally:
         writer.release(seed_key(seed))
 
 
-def _run_claimed(env: Any, writer: Any, config: dict[str, Any], seed: int, start: float) -> EpisodeOutcome:
+def _run_claimed(env: Any, writer: Any, config: dict[str, Any], seed: int, start: float,
+                 render_retries: int = 0) -> EpisodeOutcome:
     from raven.sim.experts import make_expert, run_episode
+
     corrupted_before = env.corrupted_frames
     viewpoint = None
     if "perturber" in _WORKER:  # the agent-view camera orbited for this episode (seeded by the episode seed)
@@ -169,6 +194,8 @@ def _run_claimed(env: Any, writer: Any, config: dict[str, Any], seed: int, start
         "viewpoint": viewpoint,
         "episode_key": seed_key(seed),
     }
+    if render_retries:
+        metadata["render_retries"] = int(render_retries)
     rec = writer.record_episode(metadata)
     try:
         result = run_episode(env, seed, expert=expert, settle_steps=config["settle_steps"], on_step=rec.add_step)
@@ -251,6 +278,7 @@ def collect(
     progress: bool = True,
     start_method: str = "spawn",
     viewpoint: bool = False,
+    render_retries: int = 2,
 ) -> CollectResult:
     """Collect ``episodes`` successful expert episodes of ``task`` into the dataset directory ``out``.
 
@@ -274,6 +302,10 @@ def collect(
         start_method: multiprocessing start method (``"spawn"`` is safe with EGL; ``"fork"`` starts faster).
         viewpoint: orbit the agent-view camera at every reset (+-40 deg yaw, +-20 deg pitch about the point its
             optical axis meets the table; :mod:`raven.sim.viewpoint`), seeded by the episode seed.
+        render_retries: how many times an episode whose frames could not be rendered
+            (:class:`raven.sim.cameras.RenderError`, a broken render context) runs again from its seed in a
+            rebuilt environment before the collection fails; a retried episode's metadata records
+            ``render_retries``.
 
     Returns:
         A :class:`CollectResult`.
@@ -288,6 +320,7 @@ def collect(
         max_attempts = 2 * episodes + 10
     _check_int("max_attempts", max_attempts, 1)
     _check_int("settle_steps", settle_steps, 0)
+    _check_int("render_retries", render_retries, 0)
     cams = list(spec.cameras if cameras is None else ([cameras] if isinstance(cameras, str) else cameras))
     out_path = Path(out)
     _check_existing(out_path, spec.name, cams, height, width)
@@ -328,6 +361,7 @@ def collect(
         "compression": compression,
         "settle_steps": settle_steps,
         "viewpoint": bool(viewpoint),
+        "render_retries": render_retries,
         "mujoco_gl": os.environ.get("MUJOCO_GL", "egl"),
         "sys_path": list(sys.path),
     }
