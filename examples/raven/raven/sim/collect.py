@@ -140,8 +140,6 @@ def _worker_configure(config: dict[str, Any]) -> None:
 
 
 def _worker_run(seed: int) -> EpisodeOutcome:
-    from raven.sim.experts import make_expert, run_episode
-
     if "env" not in _WORKER:
         _worker_init(_WORKER["pending_config"])
 
@@ -151,7 +149,7 @@ def _worker_run(seed: int) -> EpisodeOutcome:
     if not writer.claim(seed_key(seed)):  # another collection wrote it or is running it
         return EpisodeOutcome(seed=int(seed), success=False, steps=0, index=None, seconds=0.0, skipped=True)
     try:
-        retries = config.get("render_retries", 2)
+        retries = config["render_retries"]
         for attempt in range(retries + 1):
             try:
                 outcome = _run_claimed(_WORKER["env"], writer, config, seed, start, attempt)
