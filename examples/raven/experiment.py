@@ -28,6 +28,10 @@ demonstrations: 4 collections, 14 trainings of 600 steps at batch 16, 26 evaluat
 lift, no policy better than standing still on held-out data); it checks the whole protocol. Closed-loop
 differences need more training: ``--tasks Stack --train-steps 4000 --batch-size 32 --eval-episodes 20``
 (26 minutes per pair of trainings on 2 cores) separated the policies (docs/raven/evaluation.rst).
+
+``--train-minutes M`` gives every training the same time instead of the same steps (``train.max_minutes``: each
+stops when its M minutes are spent, its cosine decay reaching 0 then); the table says how many steps each one
+reached. Steps still given (``--train-steps``, ``--policy-steps``) are then an upper bound.
 """
 
 from __future__ import annotations
@@ -88,6 +92,17 @@ def final_validation(run_dir: Path) -> HeldOut | None:
     return HeldOut(float(rows[-1]["val_pos_error"]), float(rows[-1]["val_pos_error_hold"])) if rows else None
 
 
+def trained_so_far(run_dir: Path) -> tuple[int, float] | None:
+    """``(steps, minutes)`` a finished training reached (its ``run.json``); ``None`` before it finished."""
+    path = run_dir / "run.json"
+    if not path.exists():
+        return None
+    record = json.loads(path.read_text())
+    if record.get("status") != "finished":
+        return None
+    return int(record["step"]), float(record.get("train_seconds", 0.0)) / 60.0
+
+
 @dataclass
 class CellResult:
     success: SuccessRate
@@ -101,6 +116,7 @@ class Experiment:
         self.args = args
         self.results: dict[Cell, CellResult] = {}
         self.heldout: dict[Training, HeldOut] = {}
+        self.trained: dict[Training, tuple[int, float]] = {}  # steps and minutes each training reached
         self.timings: dict[str, float] = {}  # seconds per step, kept across resumed invocations
         previous = args.out / "results.json"
         if previous.exists():
@@ -156,13 +172,22 @@ class Experiment:
         demos, policy = job.demos, job.policy
         name = f"{policy}-{dataset.name}-{demos}demos"
         run_dir = self.args.out / "runs" / name
-        if not (run_dir / "checkpoints" / f"step_{self.steps_of(policy):08d}").is_dir():  # else finished earlier
+        if not self._finished(run_dir, policy):
             self._train(dataset, run_dir, demos, policy)
-        heldout = final_validation(run_dir)
-        if heldout is not None:
-            with self.lock:
+        heldout, reached = final_validation(run_dir), trained_so_far(run_dir)
+        with self.lock:
+            if heldout is not None:
                 self.heldout[job] = heldout
+            if reached is not None:
+                self.trained[job] = reached
         return run_dir
+
+    def _finished(self, run_dir: Path, policy: str) -> bool:
+        """Whether the training at ``run_dir`` reached its steps or spent its ``--train-minutes``."""
+        if (run_dir / "checkpoints" / f"step_{self.steps_of(policy):08d}").is_dir():
+            return True
+        reached = trained_so_far(run_dir)
+        return bool(self.args.train_minutes) and reached is not None and reached[1] >= self.args.train_minutes
 
     def _train(self, dataset: Path, run_dir: Path, demos: int, policy: str) -> None:
         name = run_dir.name
@@ -172,6 +197,8 @@ class Experiment:
                f"train.threads={self.threads}", f"train.seed={self.args.seed}"]
         if self.args.batch_size:
             cmd.append(f"train.batch_size={self.args.batch_size}")
+        if self.args.train_minutes:
+            cmd.append(f"train.max_minutes={self.args.train_minutes:g}")
         cmd += self.policy_overrides.get(policy, [])
         self._run(f"train-{name}", cmd)
 
@@ -270,6 +297,7 @@ class Experiment:
                                    f"({100 * r.lifted.rate:.0f})")
                 lines.append("| " + " | ".join(row) + " |")
         lines += self.heldout_table()
+        lines += self.trained_table()
         if "total" in self.timings:
             spent = {kind: sum(v for k, v in self.timings.items() if k.startswith(kind)) for kind in ("collect", "train", "eval")}
             lines += ["", f"Step times in minutes, summed over the {a.jobs} parallel jobs: collection {spent['collect'] / 60:.0f}, "
@@ -281,6 +309,12 @@ class Experiment:
         """The training budget in words: steps (and batch size, overrides) per policy."""
         a = self.args
         batch = f" at batch {a.batch_size}" if a.batch_size else ""
+        if a.train_minutes:
+            own = {p: [o.partition("=")[2] for o in self.policy_overrides.get(p, []) if o.startswith("train.batch_size=")]
+                   for p in a.policies}
+            at = [f"{p} at batch {own[p][-1]}" for p in a.policies if own[p]]
+            return (f"{a.train_minutes:g} minutes of training per policy{batch}" + (f" ({', '.join(at)})" if at else "")
+                    + " (steps reached: below)")
         if not self.policy_steps and not self.policy_overrides:
             return f"{self.steps} training steps{batch} per policy"
         parts = []
@@ -311,6 +345,21 @@ class Experiment:
                     lines.append(f"| {task} | {data} | {demos} | " + " | ".join(cells) + f" | {100 * hold:.1f} |")
         return lines
 
+    def trained_table(self) -> list[str]:
+        """Markdown lines: the steps and minutes each training reached (with ``--train-minutes``)."""
+        a = self.args
+        if not a.train_minutes or not self.trained:
+            return []
+        lines = ["", f"Training steps each policy reached in its {a.train_minutes:g} minutes (minutes trained).", "",
+                 "| task | data | demos | " + " | ".join(a.policies) + " |", "|" + "---|" * (len(a.policies) + 3)]
+        for task in a.tasks:
+            for data in ("nominal", "viewpoint"):
+                for demos in sorted({j.demos for j in self.trained if j.task == task and j.data == data}):
+                    found = [self.trained.get(Training(task, demos, p, data)) for p in a.policies]
+                    cells = ["–" if t is None else f"{t[0]} ({t[1]:.1f})" for t in found]
+                    lines.append(f"| {task} | {data} | {demos} | " + " | ".join(cells) + " |")
+        return lines
+
     def write(self) -> None:
         """Write results.md, results.json and results.png (call with the lock held)."""
         out = self.args.out
@@ -320,8 +369,11 @@ class Experiment:
                  **r.success.to_dict(), "lifted": r.lifted.to_dict()} for c, r in sorted(self.results.items(), key=lambda kv: str(kv[0]))]
         heldout = [{"task": j.task, "data": j.data, "demos": j.demos, "policy": j.policy, "pos_error": h.error,
                     "pos_error_hold": h.hold} for j, h in sorted(self.heldout.items(), key=lambda kv: str(kv[0]))]
+        trained = [{"task": j.task, "data": j.data, "demos": j.demos, "policy": j.policy, "steps": t[0],
+                    "minutes": round(t[1], 2)} for j, t in sorted(self.trained.items(), key=lambda kv: str(kv[0]))]
         atomic_write_text(out / "results.json", json.dumps({"args": {k: str(v) if isinstance(v, Path) else v for k, v in vars(self.args).items()},
-                                                            "results": rows, "heldout": heldout, "seconds": self.timings}, indent=2))
+                                                            "results": rows, "heldout": heldout, "trained": trained,
+                                                            "seconds": self.timings}, indent=2))
         plot(self.results, self.args, out / "results.png")
 
 
@@ -394,6 +446,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="registered policies to compare, each trained with the same steps (and batch size when given)")
     p.add_argument("--conditions", nargs="+", default=list(CONDITIONS), choices=list(CONDITIONS))
     p.add_argument("--train-steps", type=int, default=None, help="training steps per run (default: 600 for cpu-small, else the preset's)")
+    p.add_argument("--train-minutes", type=float, default=None,
+                   help="training minutes per run (train.max_minutes): the same time for every policy instead of the "
+                        "same steps; steps given are then an upper bound")
     p.add_argument("--batch-size", type=int, default=None, help="training batch size (default: 16 for cpu-small, else the preset's)")
     p.add_argument("--policy-steps", nargs="*", type=policy_value(int), default=[], metavar="POLICY=STEPS",
                    help="training steps of one policy, instead of --train-steps (e.g. bc=6000: the same wall time "
@@ -416,6 +471,10 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     unknown = sorted(set(args.viewpoint_tasks) - set(args.tasks))
     if unknown:
         p.error(f"--viewpoint-tasks: {unknown} are not in --tasks {args.tasks}")
+    if args.train_minutes is not None and not (0 < args.train_minutes < float("inf")):
+        p.error(f"--train-minutes: expected a positive number of minutes, got {args.train_minutes}")
+    if args.train_minutes and not args.train_steps:  # the time decides; the steps only bound it
+        args.train_steps = 1_000_000
     if args.preset == "cpu-small":  # the default grid's budget on a 2-core CPU: about 40 minutes in all
         args.train_steps = args.train_steps or 600
         args.batch_size = args.batch_size or 16

@@ -7,7 +7,8 @@
 Every checkpoint of the run (``checkpoints/step_*``) is evaluated on the same seeded episodes
 (``eval.py``'s harness: seeds ``--seed`` .. ``--seed + episodes - 1``); the result of each goes to
 ``checkpoints/step_*/<out-name>/result.json``, so running the command again evaluates only the new
-checkpoints. The curve joins those results with the run's ``metrics.csv`` (training seconds at each
+checkpoints (``--steps`` evaluates only the checkpoints of those steps: a long run's budget multiples, say).
+The curve joins those results with the run's ``metrics.csv`` (training seconds at each
 step, the held-out position error of the executed steps and that of standing still) and is written
 as ``learning_curve.json`` and ``learning_curve.png`` beside ``metrics.csv``.
 """
@@ -38,6 +39,21 @@ def _metrics(run: Path) -> dict[int, dict[str, float]]:
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     return {int(float(r["step"])): {k: float(v) for k, v in r.items() if v not in ("", None)} for r in rows}
+
+
+def select_checkpoints(checkpoints: list[Path], steps: list[int] | None) -> list[Path]:
+    """The checkpoints ``step_*`` of ``steps`` (all when ``None``), in step order.
+
+    Raises:
+        SystemExit: a step has no checkpoint (naming the steps there are).
+    """
+    if steps is None:
+        return list(checkpoints)
+    by_step = {int(c.name.split("_")[1]): c for c in checkpoints}
+    missing = sorted(set(steps) - set(by_step))
+    if missing:
+        raise SystemExit(f"--steps: no checkpoint of step(s) {missing}; the run has {sorted(by_step)}")
+    return [by_step[s] for s in sorted(set(steps))]
 
 
 def curve_points(run: Path, out_name: str) -> list[dict]:
@@ -104,12 +120,14 @@ def main(argv: list[str] | None = None) -> list[dict]:
     p.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     p.add_argument("--set", dest="overrides", action="append", default=[], metavar="SECTION.FIELD=VALUE",
                    help="inference setting for every checkpoint (see eval.py --set)")
+    p.add_argument("--steps", nargs="+", type=int, default=None, metavar="STEP",
+                   help="evaluate only the checkpoints of these steps (default: every checkpoint)")
     p.add_argument("--out-name", default=None, help="result folder name in each checkpoint (default eval-<task>-<episodes>)")
     a = p.parse_args(argv)
     if not list_checkpoints(a.run / "checkpoints"):
         raise SystemExit(f"--run: no checkpoints under {a.run / 'checkpoints'}")
     out_name = a.out_name or f"eval-{a.task}-{a.episodes}" + "".join(f"-{o}" for o in a.overrides)
-    for ckpt in list_checkpoints(a.run / "checkpoints"):
+    for ckpt in select_checkpoints(list_checkpoints(a.run / "checkpoints"), a.steps):
         result = ckpt / out_name / "result.json"
         if result.is_file():
             continue

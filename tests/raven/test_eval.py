@@ -192,3 +192,38 @@ def test_orbit_pose_keeps_the_pivot_on_the_optical_axis():
         assert np.linalg.det(R) == pytest.approx(1.0)
         assert np.linalg.norm(new[:3, 3] - pivot) == pytest.approx(np.linalg.norm(eye - pivot))
         np.testing.assert_allclose(optical_axis_pivot(new, 0.8), pivot, atol=1e-9)
+
+
+# ------------------------------------------------------------------ an episode records its viewpoint
+class _StillEnv:
+    """Two steps of a task that never succeeds; frames are never rendered."""
+
+    def __init__(self) -> None:
+        self.rng = np.random.default_rng(0)
+
+    def reset(self, seed):
+        return _fake_obs(self.rng)
+
+    def step(self, action, render=True):
+        return _fake_obs(self.rng), 0.0, False, {"success": False}
+
+
+class _StillPolicy:
+    def reset(self) -> None:
+        pass
+
+    def select_action(self, obs):
+        return {}
+
+
+def test_episode_records_the_viewpoint_its_perturber_drew_from_the_seed():
+    from raven.eval.rollout import run_episode
+
+    def perturber(env, rng):  # as raven.sim.viewpoint draws: yaw, then pitch, from the episode's rng
+        return ViewpointRange().sample(rng)
+
+    result = run_episode(_StillEnv(), _StillPolicy(), seed=100014, max_steps=2, perturber=perturber)
+    yaw, pitch = ViewpointRange().sample(np.random.default_rng(100014))
+    assert result.extra["viewpoint"] == pytest.approx({"yaw_deg": math.degrees(yaw), "pitch_deg": math.degrees(pitch)})
+    nominal = run_episode(_StillEnv(), _StillPolicy(), seed=100014, max_steps=2)
+    assert "viewpoint" not in nominal.extra and nominal.steps == 2

@@ -194,7 +194,46 @@ def test_experiment_gives_each_policy_its_steps_and_overrides(tmp_path, monkeypa
     assert "raven 5 steps at batch 16 (flow.samples_per_observation=8); bc 9 steps at batch 64" in exp.table()
 
 
+def test_experiment_gives_each_policy_the_same_minutes_and_reports_the_steps_reached(tmp_path, monkeypatch):
+    """--train-minutes reaches every train.py command as train.max_minutes with the steps only a bound; a run
+    that spent its minutes counts as finished (not trained again), and the table gives the steps it reached."""
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    args = experiment.parse_args(["--tasks", "Lift", "--demos", "2", "--policies", "raven", "bc", "--train-minutes", "45",
+                                  "--batch-size", "32", "--policy-set", "bc:train.batch_size=64", "--out", str(tmp_path)])
+    exp = experiment.Experiment(args)
+    commands: dict[str, list[str]] = {}
+    reached = {"raven": 5200, "bc": 4900}
+
+    def fake_train(name: str, cmd: list[str]) -> None:  # what train.py leaves when its minutes are spent
+        commands[name] = cmd
+        policy = name.split("-")[1]
+        run_dir = tmp_path / "runs" / f"{policy}-Lift-2demos"
+        run_dir.mkdir(parents=True, exist_ok=True)
+        (run_dir / "run.json").write_text(json.dumps({"status": "finished", "step": reached[policy],
+                                                      "stopped": "time", "train_seconds": 45.02 * 60}))
+
+    monkeypatch.setattr(exp, "_run", fake_train)
+    for policy in ("raven", "bc"):
+        exp.train(tmp_path / "data" / "Lift", experiment.Training("Lift", 2, policy, "nominal"))
+    for cmd in commands.values():
+        assert "train.max_minutes=45" in cmd and "train.steps=1000000" in cmd
+    table = exp.table()
+    assert "45 minutes of training per policy at batch 32 (bc at batch 64)" in table
+    assert "| Lift | nominal | 2 | 5200 (45.0) | 4900 (45.0) |" in table
+    commands.clear()
+    for policy in ("raven", "bc"):  # spent: not trained again
+        exp.train(tmp_path / "data" / "Lift", experiment.Training("Lift", 2, policy, "nominal"))
+    assert not commands
+    exp.write()
+    trained = json.loads((tmp_path / "results.json").read_text())["trained"]
+    assert {(t["policy"], t["steps"]) for t in trained} == {("raven", 5200), ("bc", 4900)}
+
+
 @pytest.mark.parametrize("argv, message", [
+    (["--train-minutes", "0"], "--train-minutes: expected a positive number of minutes"),
+    (["--train-minutes", "nan"], "--train-minutes: expected a positive number of minutes"),
     (["--policy-steps", "bc=9"], "--policy-steps/--policy-set: ['bc'] are not in --policies"),
     (["--policy-steps", "raven=0"], "--policy-steps: expected at least 1 step per policy"),
     (["--policy-steps", "raven"], "expected POLICY=VALUE, got 'raven'"),

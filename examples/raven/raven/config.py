@@ -116,6 +116,7 @@ class TrainConfig:
     """Optimisation, EMA, logging and checkpoints."""
 
     steps: int = 50_000  # optimisation steps
+    max_minutes: float = 0.0  # > 0: a training-time budget; the run stops when it is spent (or at steps) and the cosine decay follows it
     batch_size: int = 64  # global batch size (split over DDP ranks)
     lr: float = 1e-4  # AdamW learning rate (peak, after the warm-up)
     betas: tuple[float, ...] = (0.95, 0.999)  # AdamW betas

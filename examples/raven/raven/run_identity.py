@@ -7,7 +7,8 @@ directory, :func:`decide_run` compares:
 
 - nothing there, or no checkpoint yet: a new run (said on one line);
 - same dataset and config, not finished: resume from the newest checkpoint (said on one line);
-- same dataset and config, finished: nothing to train; says so (raise ``train.steps`` to go on);
+- same dataset and config, finished: nothing to train; says so (raise ``train.steps`` to go on, or
+  ``train.max_minutes`` for a run that stopped when its time budget was spent);
 - a changed dataset or config: refused with :class:`~raven.errors.RunMismatchError` naming what
   changed, unless the command asks ``--resume`` (resume anyway, said on one line) or ``--new-run`` (a new
   run directory ``<name>-2``, ``<name>-3``, ... beside the old one, which is never touched).
@@ -20,6 +21,7 @@ from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,7 +48,7 @@ RUN_FILE = "run.json"
 RUN_MODES = ("auto", "resume", "new")
 #: config fields that do not define a run (changing them and re-running resumes it)
 VOLATILE_FIELDS = {
-    "train": {"steps", "resume", "progress", "device", "threads", "runs_dir", "run_name", "log_every", "val_every",
+    "train": {"steps", "max_minutes", "resume", "progress", "device", "threads", "runs_dir", "run_name", "log_every", "val_every",
               "val_batches", "checkpoint_every", "keep_checkpoints"},
     "data": {"dataset", "num_workers"},
 }
@@ -68,6 +70,9 @@ def check_train_config(train: Any) -> None:
         value = getattr(train, name, None)
         if value is not None and (isinstance(value, bool) or not isinstance(value, int) or value < 0):
             raise UserError(f"train.{name}: expected an integer >= 0, got {value!r}")
+    minutes = getattr(train, "max_minutes", 0.0)
+    if isinstance(minutes, bool) or not isinstance(minutes, (int, float)) or not math.isfinite(minutes) or minutes < 0:
+        raise UserError(f"train.max_minutes: expected a finite number of minutes >= 0 (0: no time budget), got {minutes!r}")
 
 
 def _digest(obj: Any) -> str:
@@ -145,7 +150,7 @@ def _read_record(run_dir: Path) -> dict[str, Any] | None:
 
 
 def decide_run(run_dir: str | os.PathLike, config_dict: Mapping[str, Any], dataset: Mapping[str, Any] | None,
-               *, steps: int, checkpoint_step: int | None, mode: str = "auto") -> RunDecision:
+               *, steps: int, checkpoint_step: int | None, mode: str = "auto", max_minutes: float = 0.0) -> RunDecision:
     """Decide whether a training command starts, resumes or finds finished the run at ``run_dir``.
 
     Args:
@@ -155,6 +160,8 @@ def decide_run(run_dir: str | os.PathLike, config_dict: Mapping[str, Any], datas
         steps: the new command's ``train.steps``.
         checkpoint_step: the step of the newest checkpoint in the run directory (``None``: none).
         mode: one of :data:`RUN_MODES`.
+        max_minutes: the new command's ``train.max_minutes``: a run that finished because its time budget was
+            spent is finished while the budget is not raised.
 
     Raises:
         RunMismatchError: the dataset or config changed and ``mode`` is ``"auto"``.
@@ -193,6 +200,11 @@ def decide_run(run_dir: str | os.PathLike, config_dict: Mapping[str, Any], datas
     if done >= steps:
         return RunDecision(run_dir, "finished", f"run {run_dir} is finished ({done} of {steps} steps): nothing to "
                            "train; raise train.steps to train on, or pass --new-run for a new run")
+    spent = record.get("train_seconds") if record is not None and record.get("status") == "finished" else None
+    if max_minutes > 0 and spent is not None and done == record.get("step") and spent >= 60.0 * max_minutes:
+        return RunDecision(run_dir, "finished", f"run {run_dir} is finished (its time budget, train.max_minutes = "
+                           f"{max_minutes:g}, was spent at step {done}): nothing to train; raise train.max_minutes "
+                           "to train on, or pass --new-run for a new run")
     return RunDecision(run_dir, "resume", f"{prefix} from step {done} of {steps}")
 
 
@@ -205,11 +217,15 @@ def write_run_record(run_dir: str | os.PathLike, config_dict: Mapping[str, Any],
     atomic_write_text(run_dir / RUN_FILE, json.dumps(record, indent=2) + "\n")
 
 
-def mark_finished(run_dir: str | os.PathLike, step: int) -> None:
-    """Set ``status: finished`` and the final step in ``run.json``."""
+def mark_finished(run_dir: str | os.PathLike, step: int, *, train_seconds: float | None = None,
+                  stopped: str = "steps") -> None:
+    """Set ``status: finished``, the final step, the seconds trained and why it stopped (``"steps"``: at
+    ``train.steps``; ``"time"``: its ``train.max_minutes`` were spent) in ``run.json``."""
     run_dir = Path(run_dir)
     record = _read_record(run_dir) or {}
-    record.update(status="finished", step=int(step))
+    record.update(status="finished", step=int(step), stopped=stopped)
+    if train_seconds is not None:
+        record["train_seconds"] = round(float(train_seconds), 3)
     atomic_write_text(run_dir / RUN_FILE, json.dumps(record, indent=2) + "\n")
 
 

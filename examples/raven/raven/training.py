@@ -40,6 +40,7 @@ from raven.observation import Observation
 __all__ = [
     "EMA",
     "DistInfo",
+    "TrainingClock",
     "cosine_with_warmup",
     "move_to",
     "train",
@@ -106,14 +107,72 @@ class EMA:
         self.num_updates = int(state["num_updates"])
 
 
-def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup_steps: int, total_steps: int) -> torch.optim.lr_scheduler.LambdaLR:
+class TrainingClock:
+    """Seconds of training summed over the commands of a run, and the fraction of a time budget they spent.
+
+    A resumed run goes on counting from the seconds its checkpoint recorded, so ``metrics.csv``'s ``seconds``
+    column and the budget (``train.max_minutes``) cover the whole run, not the last command. In a DDP job the
+    ranks agree on rank 0's reading (:meth:`tick` broadcasts it): they stop at the same step and decay the
+    learning rate alike.
+
+    Args:
+        budget_seconds: the time budget (0: none; :attr:`fraction` stays 0).
+        spent: seconds already trained (the resumed checkpoint's).
+        now: the clock read (``time.monotonic``; tests pass a fake).
+    """
+
+    def __init__(self, budget_seconds: float = 0.0, spent: float = 0.0, now: Any = time.monotonic) -> None:
+        self.budget_seconds = float(budget_seconds)
+        self._now = now
+        self._start: float | None = None
+        self.resume(spent)
+
+    def resume(self, spent: float) -> None:
+        """Go on from ``spent`` seconds already trained (a resumed checkpoint's)."""
+        self.spent = float(spent)
+        self.fraction = 0.0 if self.budget_seconds <= 0 else min(1.0, self.spent / self.budget_seconds)
+
+    def start(self) -> None:
+        """Start counting (the seconds before are not training: set-up, datasets, statistics)."""
+        self._start = self._now()
+
+    def seconds(self) -> float:
+        """Seconds trained so far, this command's and those before."""
+        return self.spent + (0.0 if self._start is None else self._now() - self._start)
+
+    def tick(self, distributed: bool = False) -> None:
+        """Read the clock once per step: :attr:`fraction` of the budget spent (the same on every rank)."""
+        if self.budget_seconds <= 0:
+            return
+        fraction = min(1.0, self.seconds() / self.budget_seconds)
+        if distributed:
+            agreed = torch.tensor([fraction], dtype=torch.float64)
+            dist.broadcast(agreed, src=0)
+            fraction = float(agreed.item())
+        self.fraction = fraction
+
+    @property
+    def out_of_time(self) -> bool:
+        """Whether the budget is spent (never without one)."""
+        return self.budget_seconds > 0 and self.fraction >= 1.0
+
+
+def cosine_with_warmup(optimizer: torch.optim.Optimizer, warmup_steps: int, total_steps: int,
+                       clock: TrainingClock | None = None) -> torch.optim.lr_scheduler.LambdaLR:
     """Linear warm-up from 0 over ``warmup_steps``, then a cosine decay to 0 at ``total_steps``
-    (Diffusion Policy's ``get_scheduler("cosine")``)."""
+    (Diffusion Policy's ``get_scheduler("cosine")``).
+
+    With a ``clock`` that has a time budget, the decay's progress is the larger of the step fraction and the
+    budget fraction the clock has spent, so the rate reaches 0 when the budget runs out, however fast the
+    machine steps (the warm-up stays in steps).
+    """
 
     def factor(step: int) -> float:
         if step < warmup_steps:
             return float(step + 1) / float(max(1, warmup_steps))
         progress = (step - warmup_steps) / float(max(1, total_steps - warmup_steps))
+        if clock is not None:
+            progress = max(progress, clock.fraction)
         return max(0.0, 0.5 * (1.0 + math.cos(math.pi * min(progress, 1.0))))
 
     return torch.optim.lr_scheduler.LambdaLR(optimizer, factor)
@@ -305,6 +364,14 @@ def _fmt(v: Any) -> Any:
 # ----------------------------------------------------------------------------------------------
 # data
 # ----------------------------------------------------------------------------------------------
+def _logged_seconds(run_dir: Path, step: int) -> float:
+    """The ``seconds`` that ``metrics.csv`` logged at ``step`` (0 when not logged)."""
+    for row in reversed(MetricsLog(run_dir).rows()):
+        if row.get("step") and int(float(row["step"])) <= step and row.get("seconds"):
+            return float(row["seconds"])
+    return 0.0
+
+
 def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
     """Train and validation :class:`raven.data.SequenceDataset` (a seeded split of the episodes;
     random crops for training, centre crops for validation)."""
@@ -412,7 +479,8 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     ds_root = getattr(getattr(train_set, "episodes_dataset", None), "root", None)
     fingerprint = dataset_fingerprint(ds_root)
     decision = decide_run(run_dir, cfg.to_dict(), fingerprint, steps=tc.steps, mode=run_mode,
-                          checkpoint_step=int(ckpts[-1].name.split("_")[1]) if ckpts else None)
+                          checkpoint_step=int(ckpts[-1].name.split("_")[1]) if ckpts else None,
+                          max_minutes=tc.max_minutes)
     if info.is_main:
         print(decision.message)
     if decision.action == "finished":
@@ -426,7 +494,8 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     if resume_from is None:
         fit_statistics(model, train_set, max_samples=cfg.data.stats_samples, seed=tc.seed)
     optimizer = torch.optim.AdamW(model.parameters(), lr=tc.lr, betas=tuple(tc.betas), weight_decay=tc.weight_decay)
-    scheduler = cosine_with_warmup(optimizer, tc.warmup_steps, tc.steps)
+    clock = TrainingClock(60.0 * tc.max_minutes)
+    scheduler = cosine_with_warmup(optimizer, tc.warmup_steps, tc.steps, clock)
     ema = EMA(model, tc.ema_power, tc.ema_max_decay, tc.ema_decay) if tc.ema else None
 
     step, epoch, epoch_pos = 0, 0, 0
@@ -442,6 +511,8 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         if ema is not None and state.get("ema") is not None:
             ema.load_state_dict(state["ema"])
         step, epoch, epoch_pos = int(state["step"]), int(state["epoch"]), int(state["epoch_pos"])
+        # checkpoints written before the clock was saved: the seconds metrics.csv logged at that step
+        clock.resume(state["train_seconds"] if "train_seconds" in state else _logged_seconds(run_dir, step))
         if info.is_main:
             _set_rng_state(state["rng"])
         else:
@@ -488,6 +559,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
             "step": at_step, "epoch": epoch, "epoch_pos": epoch_pos, "world_size": info.world_size,
             "optimizer": optimizer.state_dict(), "scheduler": scheduler.state_dict(),
             "ema": ema.state_dict() if ema is not None else None, "rng": _rng_state(),
+            "train_seconds": clock.seconds(),
         }
 
         def write(tmp: Path) -> None:
@@ -505,14 +577,14 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
 
         progress = tqdm(total=tc.steps, initial=step, desc=f"train {run_dir.name}", dynamic_ncols=True)
 
-    t_start = time.time()
+    clock.start()
     if step == 0 and val_loader is not None and log is not None:  # the untrained model's loss, for reference
         log.append({"step": 0, "epoch": 0, "lr": scheduler.get_last_lr()[0], "seconds": 0.0,
                     **_evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)})
     model.train()
     running: dict[str, Any] = {}
     running_n = 0
-    while step < tc.steps:
+    while step < tc.steps and not clock.out_of_time:
         sampler.set_epoch(epoch, skip=epoch_pos * per_rank_batch)
         # its own generator: creating the iterator must not draw from the global RNG (exact resumes)
         loader_gen = torch.Generator().manual_seed(tc.seed + 1000 * epoch + info.rank)
@@ -528,33 +600,35 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
             if tc.grad_clip > 0:
                 nn.utils.clip_grad_norm_(model.parameters(), tc.grad_clip)
             optimizer.step()
+            clock.tick(info.distributed)  # before the scheduler: the next rate follows the budget spent
             scheduler.step()
             if ema is not None:
                 ema.update(model)
             step += 1
             epoch_pos += 1
+            last = step >= tc.steps or clock.out_of_time
             for k, v in losses.items():  # summed on the device: no host sync per step
                 running[k] = running.get(k, 0.0) + v.detach()
             running_n += 1
             if progress is not None:
                 progress.update(1)
-                if step % tc.log_every == 0 or step == tc.steps:
+                if step % tc.log_every == 0 or last:
                     progress.set_postfix(loss=f"{float(losses['loss'].detach()):.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
             val_metrics = None
-            if val_loader is not None and (step % tc.val_every == 0 or step == tc.steps):
+            if val_loader is not None and (step % tc.val_every == 0 or last):
                 val_metrics = _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)
-            if log is not None and (step % tc.log_every == 0 or val_metrics is not None or step == tc.steps):
+            if log is not None and (step % tc.log_every == 0 or val_metrics is not None or last):
                 row = {k: float(v) / running_n for k, v in running.items()}
-                row.update(step=step, epoch=epoch, lr=scheduler.get_last_lr()[0], seconds=time.time() - t_start)
+                row.update(step=step, epoch=epoch, lr=scheduler.get_last_lr()[0], seconds=clock.seconds())
                 if val_metrics is not None:
                     row.update(val_metrics)
                 log.append(row)
                 running, running_n = {}, 0
-            if step % tc.checkpoint_every == 0 or step == tc.steps:
+            if step % tc.checkpoint_every == 0 or last:
                 save(step)
                 if log is not None:
                     log.plot()
-            if step >= tc.steps:
+            if last:
                 break
         else:
             epoch += 1
@@ -564,7 +638,9 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     if progress is not None:
         progress.close()
     if info.is_main:
-        mark_finished(run_dir, step)
+        if clock.out_of_time and step < tc.steps:
+            print(f"{run_dir.name}: train.max_minutes = {tc.max_minutes:g} spent at step {step} of {tc.steps}")
+        mark_finished(run_dir, step, train_seconds=clock.seconds(), stopped="time" if step < tc.steps else "steps")
     if info.distributed:
         dist.barrier()
         dist.destroy_process_group()

@@ -124,13 +124,17 @@ def run_episode(
     video_camera: str | None = None,
     perturber: Any = None,
 ) -> EpisodeResult:
-    """Roll out one seeded episode; optionally write a video with the predicted trajectory drawn in."""
+    """Roll out one seeded episode; optionally write a video with the predicted trajectory drawn in.
+
+    ``perturber(env, rng)`` runs before the reset, drawing from the episode's seeded ``rng``; when it returns
+    the ``(yaw, pitch)`` it moved the camera by (radians, the viewpoint perturbation), the result's ``extra``
+    records them as ``viewpoint: {yaw_deg, pitch_deg}``, as collection records them in each episode.
+    """
     from raven.eval.video import draw_trajectory, project_targets, write_video
 
     start = time.perf_counter()
     rng = np.random.default_rng(seed)
-    if perturber is not None:
-        perturber(env, rng)
+    moved = perturber(env, rng) if perturber is not None else None
     obs = env.reset(seed=seed)
     policy.reset()
     if hasattr(policy, "generator"):  # the policy's sampling noise is seeded per episode too: reproducible rollouts
@@ -165,7 +169,10 @@ def run_episode(
     video = None
     if video_path is not None and frames:
         video = str(write_video(frames, video_path))
-    extra = {}
+    extra: dict[str, Any] = {}
+    if moved is not None:
+        yaw, pitch = moved
+        extra["viewpoint"] = {"yaw_deg": float(np.rad2deg(yaw)), "pitch_deg": float(np.rad2deg(pitch))}
     sim = getattr(env, "sim", None)
     if sim is not None and hasattr(sim, "get_state"):  # a digest of the whole final state: reproducibility checks
         import hashlib
@@ -181,10 +188,10 @@ def _viewpoint_perturber() -> Callable[[Any, np.random.Generator], None]:
 
     state: dict[str, Any] = {}
 
-    def perturb(env: Any, rng: np.random.Generator) -> None:
+    def perturb(env: Any, rng: np.random.Generator) -> tuple[float, float]:
         if "p" not in state:
             state["p"] = agentview_perturber(env)
-        state["p"].perturb(env.sim, rng)
+        return state["p"].perturb(env.sim, rng)
 
     return perturb
 
