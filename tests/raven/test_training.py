@@ -344,3 +344,20 @@ def test_torchrun_two_cpu_processes(dataset, tmp_path):
     assert json.loads((run / "checkpoints" / "latest.json").read_text())["step"] == 6
     policy = load_policy(run)
     assert policy.config.model.robots == ("robot0",)
+
+
+@pytest.mark.slow
+def test_torchrun_ranks_stop_together_when_the_time_budget_is_spent(dataset, tmp_path):
+    """With train.max_minutes the ranks follow rank 0's clock: a rank stopping alone would leave the other
+    waiting in its gradient all-reduce until the timeout."""
+    cmd = [sys.executable, "-m", "torch.distributed.run", "--nproc_per_node", "2", "--master_addr", "127.0.0.1",
+           "--master_port", str(_free_port()), str(TRAIN_PY), "--dataset", str(dataset), *TINY,
+           "--train.runs_dir", str(tmp_path), "--train.run_name", "ddp", "--train.steps", "100000",
+           "--train.max_minutes", "0.01", "--train.batch_size", "8", "--train.checkpoint_every", "100000",
+           "--train.log_every", "1", "--train.val_every", "100000", "--train.device", "cpu"]
+    out = subprocess.run(cmd, env=_env(), capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr[-3000:]
+    record = json.loads((tmp_path / "ddp" / "run.json").read_text())
+    assert record["stopped"] == "time" and 1 <= record["step"] < 100000
+    state = torch.load(latest_checkpoint(tmp_path / "ddp") / "training_state.pt", weights_only=False)
+    assert state["world_size"] == 2 and state["step"] == record["step"]
