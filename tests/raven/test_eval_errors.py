@@ -109,3 +109,27 @@ def test_an_episode_that_never_renders_fails_the_evaluation_after_its_retries(tm
         evaluate(settings, progress=False)
     with pytest.raises(ValueError, match="render_retries"):
         evaluate(EvalSettings(checkpoint=str(tmp_path), render_retries=-1), progress=False)
+
+
+def test_render_retries_rebuild_between_tries_and_give_up_after_the_last():
+    """The one retry loop evaluation and collection share: a rebuild after each RenderError, the attempt number
+    passed to the run, the last error raised."""
+    from raven.sim.cameras import RenderError, run_with_render_retries
+
+    calls: list[str] = []
+
+    def flaky(attempt: int) -> str:
+        calls.append(f"run {attempt}")
+        if attempt < 2:
+            raise RenderError("corrupted (test)")
+        return "episode"
+
+    assert run_with_render_retries(flaky, lambda: calls.append("rebuild"), retries=2) == ("episode", 2)
+    assert calls == ["run 0", "rebuild", "run 1", "rebuild", "run 2"]
+    calls.clear()
+    with pytest.raises(RenderError, match="corrupted"):
+        run_with_render_retries(flaky, lambda: calls.append("rebuild"), retries=1)
+    assert calls == ["run 0", "rebuild", "run 1"]  # no rebuild after the last try
+    assert run_with_render_retries(lambda attempt: attempt, lambda: None, retries=0) == (0, 0)
+    with pytest.raises(ValueError):  # other errors are not retried
+        run_with_render_retries(lambda attempt: int("x"), lambda: calls.append("never"), retries=3)

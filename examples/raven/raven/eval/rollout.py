@@ -23,7 +23,7 @@ from typing import Any, Callable
 import numpy as np
 
 from raven.errors import UserError, WorkerError, WorkerUserError
-from raven.sim.cameras import RenderError  # numpy only: importing it does not import robosuite
+from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
 
 __all__ = ["EvalSettings", "EpisodeResult", "run_episode", "evaluate", "load_policy_from_checkpoint"]
 
@@ -226,19 +226,18 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
             video_path = None
             if i < settings.videos and settings.video_dir:
                 video_path = Path(settings.video_dir) / f"episode_{i:03d}_seed{settings.base_seed + i}.mp4"
-            for attempt in range(settings.render_retries + 1):
-                try:
-                    result = run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path,
-                                         perturber=perturber)
-                    break
-                except RenderError:
-                    # A broken render context: the seeded episode runs again in a rebuilt environment (the same
-                    # scene and policy noise; in a moved world frame, the worker's next frame of its stream).
-                    if attempt == settings.render_retries:
-                        raise
-                    env.close()
-                    env = None  # closed: if the rebuild fails, `finally` has nothing left to close
-                    env, perturber = build_env()
+            def rebuild() -> None:
+                # A broken render context: the seeded episode runs again in a rebuilt environment (the same
+                # scene and policy noise; in a moved world frame, the worker's next frame of its stream).
+                nonlocal env, perturber
+                env.close()
+                env = None  # closed: if the rebuild fails, `finally` has nothing left to close
+                env, perturber = build_env()
+
+            result, attempt = run_with_render_retries(
+                lambda attempt: run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path,
+                                    perturber=perturber),
+                rebuild, settings.render_retries)
             if attempt:
                 result.extra["render_retries"] = attempt
             results.put(("ok", i, asdict(result)))

@@ -16,13 +16,16 @@ Projection is geotok's: ``camera_from_parameters(...).project(SE3.from_matrix(ex
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable, TypeVar
 
 import numpy as np
+
+T = TypeVar("T")
 
 __all__ = [
     "CORRUPT_FRAME_THRESHOLD",
     "RenderError",
+    "run_with_render_retries",
     "camera_extrinsics",
     "camera_intrinsics",
     "camera_names_in_model",
@@ -41,8 +44,34 @@ CORRUPT_FRAME_THRESHOLD: float = 40.0
 class RenderError(RuntimeError):
     """Every re-render of a camera's frame came out corrupted: the render context is broken.
 
-    The evaluation rebuilds its environment and runs the seeded episode again (:mod:`raven.eval.rollout`).
+    Evaluation and collection rebuild their environment and run the seeded episode again
+    (:func:`run_with_render_retries`).
     """
+
+
+def run_with_render_retries(run: Callable[[int], T], rebuild: Callable[[], None], retries: int) -> tuple[T, int]:
+    """``run()`` an episode; after a :class:`RenderError`, ``rebuild()`` the environment and run it again.
+
+    Args:
+        run: ``run(attempt)`` runs the seeded episode in the current environment (``attempt``: 0, then the
+            rerun's number; what a failed try left is discarded).
+        rebuild: closes the broken environment and builds a new one for ``run`` to use.
+        retries: how many reruns at most (0: none).
+
+    Returns:
+        ``run``'s result and how many reruns it took.
+
+    Raises:
+        RenderError: the episode could not be rendered in ``retries + 1`` environments.
+    """
+    for attempt in range(retries + 1):
+        try:
+            return run(attempt), attempt
+        except RenderError:
+            if attempt == retries:
+                raise
+            rebuild()
+    raise AssertionError("unreachable")  # the loop returns or raises
 
 
 def _check_size(height: Any, width: Any) -> tuple[int, int]:

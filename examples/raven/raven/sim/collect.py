@@ -23,7 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from raven.sim.cameras import RenderError  # numpy only: importing it does not import robosuite
+from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
 
 __all__ = ["CollectResult", "EpisodeOutcome", "collect", "existing_seeds"]
 
@@ -149,19 +149,15 @@ def _worker_run(seed: int) -> EpisodeOutcome:
     if not writer.claim(seed_key(seed)):  # another collection wrote it or is running it
         return EpisodeOutcome(seed=int(seed), success=False, steps=0, index=None, seconds=0.0, skipped=True)
     try:
-        retries = config["render_retries"]
-        for attempt in range(retries + 1):
-            try:
-                outcome = _run_claimed(_WORKER["env"], writer, config, seed, start, attempt)
-                break
-            except RenderError:
-                # A broken render context (every re-render corrupted): the episode was discarded; it runs again
-                # from its seed in a rebuilt environment, as evaluation does.
-                if attempt == retries:
-                    raise
-                broken = _WORKER.pop("env")
-                broken.close()
-                _build_env(config)
+        def rebuild() -> None:
+            # A broken render context (every re-render corrupted): the episode was discarded; it runs again
+            # from its seed in a rebuilt environment, as evaluation does.
+            _WORKER.pop("env").close()
+            _build_env(config)
+
+        outcome, attempt = run_with_render_retries(
+            lambda attempt: _run_claimed(_WORKER["env"], writer, config, seed, start, attempt), rebuild,
+            config["render_retries"])
         outcome.render_retries = attempt
         return outcome
     finally:
