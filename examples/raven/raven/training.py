@@ -613,7 +613,10 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
             if progress is not None:
                 progress.update(1)
                 if step % tc.log_every == 0 or last:
-                    progress.set_postfix(loss=f"{float(losses['loss'].detach()):.4f}", lr=f"{scheduler.get_last_lr()[0]:.2e}")
+                    shown = {"loss": f"{float(losses['loss'].detach()):.4f}", "lr": f"{scheduler.get_last_lr()[0]:.2e}"}
+                    if tc.max_minutes > 0:  # the bar counts steps; the budget is what ends the run
+                        shown["min"] = f"{clock.seconds() / 60:.1f}/{tc.max_minutes:g}"
+                    progress.set_postfix(shown)
             val_metrics = None
             if val_loader is not None and (step % tc.val_every == 0 or last):
                 val_metrics = _evaluate(ema.averaged if ema is not None else model, val_loader, device, tc.val_batches, tc.seed)
