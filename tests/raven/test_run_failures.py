@@ -11,32 +11,21 @@ import pytest
 import torch
 
 from raven.checkpoint import list_checkpoints
-from raven.config import apply_overrides, preset
+from raven.config import preset
 from raven.data import SequenceDataset
 from raven.errors import NonFiniteLossError, RunMismatchError, UserError
 from raven.run_identity import RUN_FILE, config_fingerprint, dataset_fingerprint, decide_run
 from raven.synthetic import write_synthetic_dataset
 from raven.train_guard import NonFiniteGuard
 from raven.training import train
-
-TINY = [
-    "--model.backbone_widths", "8,8,8,8", "--model.feature_type", "4s+2v+2p", "--model.num_heads", "2",
-    "--model.encoder_blocks", "1", "--model.decoder_blocks", "1", "--model.time_embedding_dim", "8",
-    "--model.crop_size", "28", "--train.threads", "1", "--train.progress", "false", "--train.batch_size", "2",
-    "--data.val_fraction", "0", "--train.warmup_steps", "1",
-]  # fmt: skip
-
+from tiny_models import tiny_run_config
 
 @pytest.fixture(scope="module")
 def dataset(tmp_path_factory) -> Path:
     return write_synthetic_dataset(tmp_path_factory.mktemp("a") / "reach", episodes=2, steps=8, size=32, seed=3)
 
 
-def tiny(dataset: Path, runs: Path, *extra: str):
-    cfg = preset("cpu-small")
-    cfg.data.dataset = str(dataset)
-    apply_overrides(cfg, TINY + ["--train.runs_dir", str(runs), "--train.run_name", "run", *extra])
-    return cfg
+tiny = tiny_run_config
 
 
 @pytest.mark.parametrize("field, value", [("steps", 0), ("steps", -5), ("batch_size", 0), ("checkpoint_every", 0)])

@@ -12,19 +12,15 @@ import pytest
 import torch
 
 from raven.checkpoint import list_checkpoints
-from raven.config import apply_overrides, preset
+from raven.config import preset
 from raven.errors import UserError
 from raven.run_identity import RUN_FILE, check_train_config, decide_run, mark_finished, write_run_record
 from raven.synthetic import write_synthetic_dataset
 from raven.training import TrainingClock, cosine_with_warmup, train
+from tiny_models import tiny_run_config
 
-TINY = [
-    "--model.backbone_widths", "8,8,8,8", "--model.feature_type", "4s+2v+2p", "--model.num_heads", "2",
-    "--model.encoder_blocks", "1", "--model.decoder_blocks", "1", "--model.time_embedding_dim", "8",
-    "--model.crop_size", "28", "--train.threads", "1", "--train.progress", "false", "--train.batch_size", "2",
-    "--data.val_fraction", "0", "--train.warmup_steps", "1", "--train.log_every", "1",
-    "--train.checkpoint_every", "100000", "--train.keep_checkpoints", "0",
-]  # fmt: skip
+# the tiny run, logging every step, one checkpoint at the end
+BUDGET_RUN = ["--train.log_every", "1", "--train.checkpoint_every", "100000", "--train.keep_checkpoints", "0"]
 
 pytestmark = pytest.mark.usefixtures("one_thread")  # tests/raven/conftest.py
 
@@ -64,20 +60,26 @@ def test_clock_without_a_budget_never_runs_out():
     assert clock.fraction == 0.0 and not clock.out_of_time and clock.seconds() == pytest.approx(1e6)
 
 
-def test_cosine_decay_follows_the_budget_when_it_runs_out_before_the_steps():
-    now = FakeTime()
-    clock = TrainingClock(budget_seconds=100.0, now=now)
+def _learning_rates(clock: TrainingClock, now: FakeTime, warmup: int, total: int, steps: int, seconds: float) -> list[float]:
+    """The rate of each of ``steps`` optimiser steps, each taking ``seconds`` on ``now``, as the loop orders them."""
     p = torch.nn.Parameter(torch.zeros(1))
     opt = torch.optim.AdamW([p], lr=1.0)
-    sched = cosine_with_warmup(opt, warmup_steps=2, total_steps=1_000_000, clock=clock)
+    sched = cosine_with_warmup(opt, warmup_steps=warmup, total_steps=total, clock=clock)
     clock.start()
     lrs = []
-    for _ in range(12):  # 10 s per step: the budget is spent at step 10, far from a million steps
+    for _ in range(steps):
         lrs.append(opt.param_groups[0]["lr"])
         opt.step()
-        now.t += 10.0
+        now.t += seconds
         clock.tick()
         sched.step()
+    return lrs + [opt.param_groups[0]["lr"]]
+
+
+def test_cosine_decay_follows_the_budget_when_it_runs_out_before_the_steps():
+    now = FakeTime()
+    # 10 s per step: the 100 s budget is spent at step 10, far from a million steps
+    lrs = _learning_rates(TrainingClock(budget_seconds=100.0, now=now), now, warmup=2, total=1_000_000, steps=12, seconds=10.0)
     assert lrs[0] == pytest.approx(0.5) and lrs[1] == pytest.approx(1.0)  # the warm-up stays in steps
     assert lrs[5] == pytest.approx(0.5 * (1 + math.cos(math.pi * 0.5)))  # 50 s of 100 spent
     assert lrs[10] == pytest.approx(0.0, abs=1e-12)
@@ -86,17 +88,8 @@ def test_cosine_decay_follows_the_budget_when_it_runs_out_before_the_steps():
 
 def test_cosine_decay_follows_the_steps_when_they_run_out_first():
     now = FakeTime()
-    clock = TrainingClock(budget_seconds=1e9, now=now)
-    p = torch.nn.Parameter(torch.zeros(1))
-    opt = torch.optim.AdamW([p], lr=1.0)
-    sched = cosine_with_warmup(opt, warmup_steps=0, total_steps=10, clock=clock)
-    clock.start()
-    for _ in range(5):
-        opt.step()
-        now.t += 1.0
-        clock.tick()
-        sched.step()
-    assert opt.param_groups[0]["lr"] == pytest.approx(0.5)
+    lrs = _learning_rates(TrainingClock(budget_seconds=1e9, now=now), now, warmup=0, total=10, steps=5, seconds=1.0)
+    assert lrs[-1] == pytest.approx(0.5)
 
 
 @pytest.mark.parametrize("bad", [-1.0, float("nan"), float("inf"), True, "45"])
@@ -127,10 +120,7 @@ def dataset(tmp_path_factory) -> Path:
 
 
 def tiny(dataset: Path, runs: Path, *extra: str):
-    cfg = preset("cpu-small")
-    cfg.data.dataset = str(dataset)
-    apply_overrides(cfg, TINY + ["--train.runs_dir", str(runs), "--train.run_name", "run", *extra])
-    return cfg
+    return tiny_run_config(dataset, runs, *BUDGET_RUN, *extra)
 
 
 def _rows(run_dir: Path) -> list[dict[str, str]]:

@@ -4,11 +4,16 @@
 deployment-loop tests run: ``8s+8v+8p`` features, 2 heads, backbone widths 8/8/16/16, 56 x 56 crops
 and 2 flow steps. Imported as a sibling module (``from tiny_models import shrink_raven``), like
 ``tests/nn/nn_strategies.py``.
+
+``tiny_run_config(dataset, runs, *overrides)`` is the smallest training run of the run-handling tests (identity,
+failures, the time budget): 4s+2v+2p features on 28 x 28 crops, batch 2, one thread, no validation split.
 """
 
 from __future__ import annotations
 
-from raven.config import Config
+from pathlib import Path
+
+from raven.config import Config, apply_overrides, preset
 
 TINY_CROP = 56
 
@@ -20,4 +25,20 @@ def shrink_raven(cfg: Config) -> Config:
     cfg.model.feature_type = "8s+8v+8p"
     cfg.model.num_heads = 2
     cfg.flow.num_steps = 2
+    return cfg
+
+
+TINY_RUN = [
+    "--model.backbone_widths", "8,8,8,8", "--model.feature_type", "4s+2v+2p", "--model.num_heads", "2",
+    "--model.encoder_blocks", "1", "--model.decoder_blocks", "1", "--model.time_embedding_dim", "8",
+    "--model.crop_size", "28", "--train.threads", "1", "--train.progress", "false", "--train.batch_size", "2",
+    "--data.val_fraction", "0", "--train.warmup_steps", "1",
+]  # fmt: skip
+
+
+def tiny_run_config(dataset: Path, runs: Path, *overrides: str) -> Config:
+    """A ``cpu-small`` config of the tiny training run ``runs/run`` on ``dataset``, then ``overrides``."""
+    cfg = preset("cpu-small")
+    cfg.data.dataset = str(dataset)
+    apply_overrides(cfg, TINY_RUN + ["--train.runs_dir", str(runs), "--train.run_name", "run", *overrides])
     return cfg
