@@ -2,7 +2,7 @@
 # How this directory was made (2026-12-18, the 2-core CPU, commit 2628cd6 with learning_curve.py --steps of 1580e7e).
 # The budget is the 45 minutes of the Stack cells (stack-45min), translated into the baseline's steps at the rate
 # it trained in the cells (one thread, two trainings at once: 0.32 s per step): 8400 steps at batch 32. To fit the
-# session, both runs here trained alone at 2 threads (0.18 s per step), so their wall-clock seconds are not the
+# session, both runs here trained alone at 2 threads (0.18 to 0.26 s per step), so their wall-clock seconds are not the
 # budget's; the steps are. The data: the 50 scripted Stack demonstrations of stack-45min (collect.py --task Stack
 # --episodes 50 --seed 0); the evaluation: the same 50 seeded episodes (seeds 100000-100049).
 set -e
