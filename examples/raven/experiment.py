@@ -54,6 +54,7 @@ sys.path.insert(0, str(HERE))
 from raven.atomic import atomic_write_text  # noqa: E402
 from raven.config import preset as preset_config  # noqa: E402
 from raven.eval.stats import SuccessRate  # noqa: E402
+from raven.run_identity import read_run_record  # noqa: E402
 
 CONDITIONS = ("nominal", "viewpoint", "world-frame")
 
@@ -94,11 +95,8 @@ def final_validation(run_dir: Path) -> HeldOut | None:
 
 def trained_so_far(run_dir: Path) -> tuple[int, float] | None:
     """``(steps, minutes)`` a finished training reached (its ``run.json``); ``None`` before it finished."""
-    path = run_dir / "run.json"
-    if not path.exists():
-        return None
-    record = json.loads(path.read_text())
-    if record.get("status") != "finished":
+    record = read_run_record(run_dir)
+    if record is None or record.get("status") != "finished":
         return None
     return int(record["step"]), float(record.get("train_seconds", 0.0)) / 60.0
 

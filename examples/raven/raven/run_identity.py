@@ -41,6 +41,7 @@ __all__ = [
     "decide_run",
     "write_run_record",
     "mark_finished",
+    "read_run_record",
 ]
 
 RUN_FILE = "run.json"
@@ -140,7 +141,13 @@ class RunDecision:
     message: str
 
 
-def _read_record(run_dir: Path) -> dict[str, Any] | None:
+def read_run_record(run_dir: str | os.PathLike) -> dict[str, Any] | None:
+    """``run_dir/run.json`` (``None`` when there is none).
+
+    Raises:
+        UserError: the file is there but unreadable.
+    """
+    run_dir = Path(run_dir)
     try:
         return json.loads((run_dir / RUN_FILE).read_text(encoding="utf-8"))
     except FileNotFoundError:
@@ -169,7 +176,7 @@ def decide_run(run_dir: str | os.PathLike, config_dict: Mapping[str, Any], datas
     if mode not in RUN_MODES:
         raise UserError(f"mode: expected one of {RUN_MODES}, got {mode!r}")
     run_dir = Path(run_dir)
-    record = _read_record(run_dir)
+    record = read_run_record(run_dir)
     if mode == "new" and (checkpoint_step is not None or record is not None):
         k = 2
         while (run_dir.parent / f"{run_dir.name}-{k}").exists():
@@ -222,7 +229,7 @@ def mark_finished(run_dir: str | os.PathLike, step: int, *, train_seconds: float
     """Set ``status: finished``, the final step, the seconds trained and why it stopped (``"steps"``: at
     ``train.steps``; ``"time"``: its ``train.max_minutes`` were spent) in ``run.json``."""
     run_dir = Path(run_dir)
-    record = _read_record(run_dir) or {}
+    record = read_run_record(run_dir) or {}
     record.update(status="finished", step=int(step), stopped=stopped)
     if train_seconds is not None:
         record["train_seconds"] = round(float(train_seconds), 3)
