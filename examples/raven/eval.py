@@ -31,7 +31,10 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalSettings, Path]:
     p.add_argument("--task", default="Lift")
     p.add_argument("--episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=100_000, help="seed of episode 0")
-    p.add_argument("--max-steps", type=int, default=None, help="step limit (default: the task's)")
+    p.add_argument("--max-steps", default=None,
+                   help="step limit of an episode: a number, or 'benchmark' for the maximum episode length of prior "
+                        "work (Diffusion Policy, EquiDiffPo: 400 on Lift, Stack, PickPlaceCan, NutAssemblySquare), "
+                        "which the RAVEN paper adopts (default: the task's horizon, shorter)")
     p.add_argument("--robots", nargs="+", default=["Panda"])
     p.add_argument("--cameras", nargs="+", default=None, help="default: the cameras the policy was trained on")
     p.add_argument("--height", type=int, default=84)
@@ -49,7 +52,12 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalSettings, Path]:
     p.add_argument("--no-progress", action="store_true")
     a = p.parse_args(argv)
     from raven.checkpoint import check_checkpoint_policy
+    from raven.sim.tasks import eval_horizon
 
+    try:
+        max_steps = eval_horizon(a.task, a.max_steps)
+    except ValueError as exc:
+        p.error(str(exc))
     check_checkpoint_policy(a.checkpoint, a.policy)
     out = Path(a.out) if a.out else Path(a.checkpoint) / f"eval_{a.task}{'_viewpoint' if a.viewpoint else ''}{'_worldframe' if a.world_frame else ''}"
     settings = EvalSettings(
@@ -57,7 +65,7 @@ def parse_args(argv: list[str] | None = None) -> tuple[EvalSettings, Path]:
         task=a.task,
         episodes=a.episodes,
         base_seed=a.seed,
-        max_steps=a.max_steps,
+        max_steps=max_steps,
         robots=a.robots[0] if len(a.robots) == 1 else a.robots,
         cameras=a.cameras,
         height=a.height,

@@ -279,7 +279,9 @@ class Experiment:
         a = self.args
         lines = [
             f"Success rate, % [95% Wilson interval], and in parentheses how often the task's object was lifted (%), over "
-            f"{a.eval_episodes} seeded episodes; preset `{a.preset}`, {self.budget()}"
+            f"{a.eval_episodes} seeded episodes"
+            + ("" if a.eval_max_steps is None else f" of at most {a.eval_max_steps} steps")
+            + f"; preset `{a.preset}`, {self.budget()}"
             + (f"; viewpoint-perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos))} demonstrations"
                f" of {', '.join(self.viewpoint_tasks())}" if self.viewpoint_tasks() else "") + ".", ""]
         header = ["task", "demos"] + [f"{p} {c}" for c in a.conditions for p in a.policies]
@@ -455,7 +457,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="a config override of one policy's trainings (e.g. raven:flow.samples_per_observation=8)")
     p.add_argument("--eval-episodes", type=int, default=10)
     p.add_argument("--eval-seed", type=int, default=100_000, help="first evaluation seed (unseen by the demonstrations)")
-    p.add_argument("--eval-max-steps", type=int, default=None, help="episode step limit (default: the task's)")
+    p.add_argument("--eval-max-steps", default=None,
+                   help="episode step limit: a number, or 'benchmark' (prior work's maximum episode length, "
+                        "eval.py --max-steps; default: the task's horizon)")
     p.add_argument("--videos", type=int, default=1, help="rollout videos per evaluation")
     p.add_argument("--workers", type=int, default=2, help="worker processes of collection and evaluation")
     p.add_argument("--jobs", type=int, default=2, help="training and evaluation steps run at once")
@@ -483,6 +487,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--policy-steps: expected at least 1 step per policy")
     if args.jobs < 1 or args.workers < 1:
         p.error("--jobs and --workers must be at least 1")
+    if args.eval_max_steps is not None:
+        from raven.sim.tasks import eval_horizon
+
+        try:
+            eval_horizon(args.tasks[0], args.eval_max_steps)
+        except ValueError as exc:
+            p.error(f"--eval-max-steps: {exc}")
     return args
 
 
