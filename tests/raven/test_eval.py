@@ -13,7 +13,7 @@ from hypothesis import strategies as st
 
 from geotok.groups import SE3
 from geotok.testing import strategies as gst
-from raven.eval.stats import SuccessRate, wilson_interval
+from raven.eval.stats import PairedComparison, SuccessRate, wilson_interval
 from raven.eval.video import draw_trajectory, project_targets
 from raven.sim.viewpoint import ViewpointRange, optical_axis_pivot, orbit_pose
 from raven.sim.world_frame import random_world_transform, transform_action, transform_observation
@@ -54,6 +54,21 @@ def test_success_rate_from_outcomes():
     assert rate.successes == 3 and rate.trials == 4 and rate.rate == 0.75
     assert json.loads(json.dumps(rate.to_dict()))["rate"] == 0.75
     assert "75%" in str(rate)
+
+
+def test_paired_comparison_is_the_exact_mcnemar_test():
+    # 10 episodes solved by a only, 4 by b only, 30 by both, 6 by neither: p = 2 * P(Binomial(14, 1/2) <= 4)
+    a = [True] * 10 + [False] * 4 + [True] * 30 + [False] * 6
+    b = [False] * 10 + [True] * 4 + [True] * 30 + [False] * 6
+    result = PairedComparison.from_outcomes(a, b)
+    expected = 2 * sum(math.comb(14, k) for k in range(5)) / 2**14
+    assert (result.only_a, result.only_b) == (10, 4) and result.p_value == pytest.approx(expected, rel=1e-12)
+    assert PairedComparison.from_outcomes(b, a).p_value == pytest.approx(expected, rel=1e-12)  # symmetric
+    assert PairedComparison.from_outcomes([True, False], [True, False]) == PairedComparison(0, 0, 1.0)
+    assert PairedComparison.from_outcomes([True] * 8, [False] * 8).p_value == pytest.approx(2 / 2**8)
+    assert "10 against 4" in str(result)
+    with pytest.raises(ValueError, match="outcomes_a and outcomes_b must pair up"):
+        PairedComparison.from_outcomes([True], [True, False])
 
 
 # ------------------------------------------------------------------ projection for the video overlay

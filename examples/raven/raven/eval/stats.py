@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 from dataclasses import asdict, dataclass
 
-__all__ = ["SuccessRate", "wilson_interval"]
+__all__ = ["PairedComparison", "SuccessRate", "wilson_interval"]
 
 
 def wilson_interval(successes: int, trials: int, confidence: float = 0.95) -> tuple[float, float]:
@@ -63,3 +63,34 @@ class SuccessRate:
 
     def to_dict(self) -> dict:
         return {**asdict(self), "rate": self.rate}
+
+
+@dataclass(frozen=True)
+class PairedComparison:
+    """Two policies on the same seeded episodes: the episodes only one of them solved, and the exact McNemar test.
+
+    Seeded evaluation gives both policies the same initial states, so the episodes pair up; the test looks only at
+    the discordant pairs (``only_a`` + ``only_b``) and asks whether they split unevenly more than chance (a
+    two-sided exact binomial test at 1/2). Two rates inside each other's intervals can still differ significantly
+    this way, and two apart can fail to.
+    """
+
+    only_a: int
+    only_b: int
+    p_value: float
+
+    @classmethod
+    def from_outcomes(cls, outcomes_a: list[bool], outcomes_b: list[bool]) -> "PairedComparison":
+        """Args: outcomes_a, outcomes_b: success per episode, in the same (seed) order and of equal length."""
+        if len(outcomes_a) != len(outcomes_b):
+            raise ValueError(f"outcomes_a and outcomes_b must pair up, got {len(outcomes_a)} and {len(outcomes_b)} episodes")
+        only_a = sum(bool(a) and not bool(b) for a, b in zip(outcomes_a, outcomes_b))
+        only_b = sum(bool(b) and not bool(a) for a, b in zip(outcomes_a, outcomes_b))
+        if only_a + only_b == 0:
+            return cls(0, 0, 1.0)
+        from scipy.stats import binomtest
+
+        return cls(only_a, only_b, float(binomtest(only_a, only_a + only_b, 0.5).pvalue))
+
+    def __str__(self) -> str:
+        return f"{self.only_a} against {self.only_b} episodes solved by one only, exact McNemar p = {self.p_value:.2g}"
