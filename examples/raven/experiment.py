@@ -280,7 +280,9 @@ class Experiment:
         lines = [
             f"Success rate, % [95% Wilson interval], and in parentheses how often the task's object was lifted (%), over "
             f"{a.eval_episodes} seeded episodes"
-            + ("" if a.eval_max_steps is None else f" of at most {a.eval_max_steps} steps")
+            + ("" if a.eval_max_steps is None else
+               " of at most prior work's maximum episode length (`--max-steps benchmark`)"
+               if a.eval_max_steps == "benchmark" else f" of at most {a.eval_max_steps} steps")
             + f"; preset `{a.preset}`, {self.budget()}"
             + (f"; viewpoint-perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos))} demonstrations"
                f" of {', '.join(self.viewpoint_tasks())}" if self.viewpoint_tasks() else "") + ".", ""]
