@@ -35,6 +35,9 @@ PAIRS = [
      "diffpo-twoarmlift-square-45min/diffpo-NutAssemblySquare-50demos/eval-NutAssemblySquare-nominal.json"),
     ("NutAssemblySquare", "nominal", "bc",
      "nutassemblysquare-50demos/bc-NutAssemblySquare-50demos/eval-NutAssemblySquare-nominal.json"),
+    # the Diffusion Policy baseline's 3-budget run (diffpo-stack-curve-3x) at two and three budgets
+    ("Stack", "nominal", "diffpo-3x-step16800", "diffpo-stack-curve-3x/diffpo-Stack-3x/eval-step_00016800.json"),
+    ("Stack", "nominal", "diffpo-3x-step25200", "diffpo-stack-curve-3x/diffpo-Stack-3x/eval-step_00025200.json"),
 ]
 
 
