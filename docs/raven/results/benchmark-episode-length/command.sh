@@ -18,8 +18,11 @@ ev runs/stack-45min/runs/raven-Stack-50demos Stack eval-Stack-world-frame-400ste
 ev runs/pickplacecan/runs/raven-PickPlaceCan-50demos PickPlaceCan eval-PickPlaceCan-nominal-400steps
 ev runs/square/runs/raven-NutAssemblySquare-50demos NutAssemblySquare eval-NutAssemblySquare-nominal-400steps
 ev runs/diffpo-harder/runs/diffpo-PickPlaceCan-50demos PickPlaceCan eval-PickPlaceCan-nominal-400steps
-ev runs/pickplacecan/runs/bc-PickPlaceCan-50demos PickPlaceCan eval-PickPlaceCan-nominal-400steps
 ev runs/diffpo-45min/runs/diffpo-NutAssemblySquare-50demos NutAssemblySquare eval-NutAssemblySquare-nominal-400steps
-ev runs/square/runs/bc-NutAssemblySquare-50demos NutAssemblySquare eval-NutAssemblySquare-nominal-400steps
-# each result.json is copied here as <policy>-<task>-<condition>-400steps.json; then
+for s in 00016800 00025200; do  # the baseline's 3-budget run (diffpo-stack-curve-3x) at two and three budgets
+  python examples/raven/eval.py --checkpoint runs/diffpo-Stack-3x/checkpoints/step_$s --task Stack --episodes 50 \
+    --seed 100000 --workers 2 --videos 0 --max-steps benchmark --out runs/diffpo-Stack-3x/eval-Stack-400steps-step$s
+done
+# each result.json is copied here as <policy>-<task>-<condition>-400steps.json (diffpo-3x-step<N>-... for the
+# 3-budget run's checkpoints); then
 python docs/raven/results/benchmark-episode-length/table.py  # table.md

@@ -28,13 +28,10 @@ PAIRS = [
     ("PickPlaceCan", "nominal", "raven", "pickplacecan-50demos/raven-PickPlaceCan-50demos/eval-PickPlaceCan-nominal.json"),
     ("PickPlaceCan", "nominal", "diffpo",
      "diffpo-stack-pickplacecan-50demos/diffpo-PickPlaceCan-50demos/eval-PickPlaceCan-nominal.json"),
-    ("PickPlaceCan", "nominal", "bc", "pickplacecan-50demos/bc-PickPlaceCan-50demos/eval-PickPlaceCan-nominal.json"),
     ("NutAssemblySquare", "nominal", "raven",
      "nutassemblysquare-50demos/raven-NutAssemblySquare-50demos/eval-NutAssemblySquare-nominal.json"),
     ("NutAssemblySquare", "nominal", "diffpo",
      "diffpo-twoarmlift-square-45min/diffpo-NutAssemblySquare-50demos/eval-NutAssemblySquare-nominal.json"),
-    ("NutAssemblySquare", "nominal", "bc",
-     "nutassemblysquare-50demos/bc-NutAssemblySquare-50demos/eval-NutAssemblySquare-nominal.json"),
     # the Diffusion Policy baseline's 3-budget run (diffpo-stack-curve-3x) at two and three budgets
     ("Stack", "nominal", "diffpo-3x-step16800", "diffpo-stack-curve-3x/diffpo-Stack-3x/eval-step_00016800.json"),
     ("Stack", "nominal", "diffpo-3x-step25200", "diffpo-stack-curve-3x/diffpo-Stack-3x/eval-step_00025200.json"),
@@ -54,7 +51,7 @@ def main() -> None:
             continue
         short = json.loads((RESULTS / committed).read_text())
         long = json.loads(longer.read_text())
-        limit = short["settings"]["max_steps"] or {"Stack": 200, "PickPlaceCan": 350, "NutAssemblySquare": 320}[task]
+        limit = short["settings"].get("max_steps") or {"Stack": 200, "PickPlaceCan": 350, "NutAssemblySquare": 320}[task]
         assert long["settings"]["max_steps"] == 400, longer
         by_seed = {e["seed"]: e for e in long["episodes"]}
         within = [by_seed[e["seed"]]["success"] and by_seed[e["seed"]]["steps"] <= limit for e in short["episodes"]]
