@@ -6,7 +6,6 @@ with camera parameters -> observation -> policy -> safety filter -> arm, and tel
 
 from __future__ import annotations
 
-import importlib.util
 from pathlib import Path
 
 import numpy as np
@@ -18,6 +17,7 @@ from scipy.spatial.transform import Rotation
 from raven.real.control_loop import ControlLoop
 from raven.real.protocols import ArmState, CameraFrame, TeleopCommand
 from raven.real.safety import SafetyFilter, SafetyLimits
+from example_scripts import load_script
 from tiny_models import shrink_raven
 
 pytestmark = pytest.mark.sim
@@ -411,13 +411,6 @@ def tiny_checkpoint(tmp_path_factory, sim):
     path = tmp_path_factory.mktemp("ckpt")
     save_model(path, model.state_dict(), cfg)
     return path
-
-
-def load_script(name):
-    spec = importlib.util.spec_from_file_location(f"raven_script_{name}", ROOT / "examples" / "raven" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
 
 
 def sim_config(tmp_path, **extra):

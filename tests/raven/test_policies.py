@@ -11,6 +11,8 @@ from pathlib import Path
 
 import pytest
 import torch
+from example_scripts import load_script
+from tiny_models import one_camera_bc_config
 
 from raven.checkpoint import MODEL_FILE, check_checkpoint_policy, checkpoint_policy, load_model, save_model
 from raven.config import Config, apply_overrides, parse_overrides, preset
@@ -124,8 +126,7 @@ def test_todays_checkpoints_still_load(tmp_path):
 def test_checkpoints_record_their_policy(tmp_path):
     from safetensors import safe_open
 
-    cfg = preset("cpu-small", policy="bc")
-    cfg.model.cameras, cfg.model.camera_models, cfg.model.robots, cfg.model.gripper_dims = ("front",), ("pinhole",), ("robot0",), (2,)
+    cfg = one_camera_bc_config()
     model = build_model(cfg)
     save_model(tmp_path, model.state_dict(), cfg)
     with safe_open(str(tmp_path / MODEL_FILE), "pt") as f:
@@ -139,23 +140,13 @@ def test_checkpoints_record_their_policy(tmp_path):
         check_checkpoint_policy(tmp_path, "raven")
 
 
-def _script(name):
-    import importlib.util
-
-    spec = importlib.util.spec_from_file_location(f"raven_script_{name}_policies", ROOT / "examples" / "raven" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_eval_and_deploy_check_the_checkpoints_policy(tmp_path):
-    cfg = preset("cpu-small", policy="bc")
-    cfg.model.cameras, cfg.model.camera_models, cfg.model.robots, cfg.model.gripper_dims = ("front",), ("pinhole",), ("robot0",), (2,)
+    cfg = one_camera_bc_config()
     save_model(tmp_path, build_model(cfg).state_dict(), cfg)
-    settings, _ = _script("eval").parse_args(["--checkpoint", str(tmp_path), "--policy", "bc"])
+    settings, _ = load_script("eval").parse_args(["--checkpoint", str(tmp_path), "--policy", "bc"])
     assert settings.checkpoint == str(tmp_path)
     with pytest.raises(ValueError, match="expected a checkpoint of 'raven'"):
-        _script("eval").parse_args(["--checkpoint", str(tmp_path), "--policy", "raven"])
+        load_script("eval").parse_args(["--checkpoint", str(tmp_path), "--policy", "raven"])
     with pytest.raises(ValueError, match="expected a checkpoint of 'diffpo'"):
-        _script("deploy").main(["--checkpoint", str(tmp_path), "--config",
+        load_script("deploy").main(["--checkpoint", str(tmp_path), "--config",
                                 str(ROOT / "examples" / "raven" / "configs" / "ur5_sim.yaml"), "--policy", "diffpo"])

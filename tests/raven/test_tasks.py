@@ -2,17 +2,13 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
+from example_scripts import load_script
+from tiny_models import one_camera_bc_config
 
 from raven.checkpoint import save_model
-from raven.config import preset
 from raven.policies import build_model
 from raven.sim.tasks import TASKS, eval_horizon, get_task
-
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_benchmark_horizons_are_prior_works_and_longer_than_the_defaults():
@@ -36,18 +32,10 @@ def test_eval_horizon_resolves_numbers_benchmark_and_the_default():
         eval_horizon("Stak", "benchmark")
 
 
-def _script(name: str):
-    spec = importlib.util.spec_from_file_location(f"raven_script_{name}_tasks", ROOT / "examples" / "raven" / f"{name}.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_eval_script_takes_the_benchmark_step_limit_and_refuses_a_bad_one(tmp_path, capsys):
-    cfg = preset("cpu-small", policy="bc")
-    cfg.model.cameras, cfg.model.camera_models, cfg.model.robots, cfg.model.gripper_dims = ("front",), ("pinhole",), ("robot0",), (2,)
+    cfg = one_camera_bc_config()
     save_model(tmp_path, build_model(cfg).state_dict(), cfg)
-    eval_script = _script("eval")
+    eval_script = load_script("eval")
     settings, _ = eval_script.parse_args(["--checkpoint", str(tmp_path), "--task", "Stack", "--max-steps", "benchmark"])
     assert settings.max_steps == 400  # recorded as a number in result.json's settings
     settings, _ = eval_script.parse_args(["--checkpoint", str(tmp_path), "--task", "Stack", "--max-steps", "30"])

@@ -5,6 +5,9 @@ deployment-loop tests run: ``8s+8v+8p`` features, 2 heads, backbone widths 8/8/1
 and 2 flow steps. Imported as a sibling module (``from tiny_models import shrink_raven``), like
 ``tests/nn/nn_strategies.py``.
 
+``one_camera_bc_config()`` is the ``cpu-small`` ``bc`` policy on one pinhole camera ``front`` and one arm, the
+checkpoint of the script tests that need one saved (``eval.py``'s and ``deploy.py``'s argument checks).
+
 ``tiny_run_config(dataset, runs, *overrides)`` is the smallest training run of the run-handling tests (identity,
 failures, the time budget): 4s+2v+2p features on 28 x 28 crops, batch 2, one thread, no validation split.
 """
@@ -25,6 +28,13 @@ def shrink_raven(cfg: Config) -> Config:
     cfg.model.feature_type = "8s+8v+8p"
     cfg.model.num_heads = 2
     cfg.flow.num_steps = 2
+    return cfg
+
+
+def one_camera_bc_config() -> Config:
+    """``preset("cpu-small", policy="bc")`` on the camera ``front`` (pinhole) and the arm ``robot0`` (2 gripper dims)."""
+    cfg = preset("cpu-small", policy="bc")
+    cfg.model.cameras, cfg.model.camera_models, cfg.model.robots, cfg.model.gripper_dims = ("front",), ("pinhole",), ("robot0",), (2,)
     return cfg
 
 
