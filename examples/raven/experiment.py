@@ -277,13 +277,14 @@ class Experiment:
     # -- outputs -------------------------------------------------------------------------------------
     def table(self) -> str:
         a = self.args
+        limit = ""
+        if a.eval_max_steps == "benchmark":
+            limit = " of at most prior work's maximum episode length (`--max-steps benchmark`)"
+        elif a.eval_max_steps is not None:
+            limit = f" of at most {a.eval_max_steps} steps"
         lines = [
             f"Success rate, % [95% Wilson interval], and in parentheses how often the task's object was lifted (%), over "
-            f"{a.eval_episodes} seeded episodes"
-            + ("" if a.eval_max_steps is None else
-               " of at most prior work's maximum episode length (`--max-steps benchmark`)"
-               if a.eval_max_steps == "benchmark" else f" of at most {a.eval_max_steps} steps")
-            + f"; preset `{a.preset}`, {self.budget()}"
+            f"{a.eval_episodes} seeded episodes{limit}; preset `{a.preset}`, {self.budget()}"
             + (f"; viewpoint-perturbed data and evaluation at {', '.join(map(str, a.viewpoint_demos))} demonstrations"
                f" of {', '.join(self.viewpoint_tasks())}" if self.viewpoint_tasks() else "") + ".", ""]
         header = ["task", "demos"] + [f"{p} {c}" for c in a.conditions for p in a.policies]

@@ -16,6 +16,7 @@ RESULTS = HERE.parent
 sys.path.insert(0, str(RESULTS.parents[2] / "examples" / "raven"))
 
 from raven.eval.stats import PairedComparison, SuccessRate  # noqa: E402
+from raven.sim.tasks import get_task  # noqa: E402
 
 # (task, condition, policy, the committed evaluation at the task's step limit, the one at 400 steps)
 PAIRS = [
@@ -51,7 +52,7 @@ def main() -> None:
             continue
         short = json.loads((RESULTS / committed).read_text())
         long = json.loads(longer.read_text())
-        limit = short["settings"].get("max_steps") or {"Stack": 200, "PickPlaceCan": 350, "NutAssemblySquare": 320}[task]
+        limit = short["settings"].get("max_steps") or get_task(task).horizon
         assert long["settings"]["max_steps"] == 400, longer
         by_seed = {e["seed"]: e for e in long["episodes"]}
         within = [by_seed[e["seed"]]["success"] and by_seed[e["seed"]]["steps"] <= limit for e in short["episodes"]]
@@ -66,7 +67,7 @@ def main() -> None:
         ours, theirs = (HERE / f"{p}-{task}-{condition}-400steps.json" for p in ("raven", policy))
         if policy == "raven" or not (ours.exists() and theirs.exists()):
             continue
-        limit = {"Stack": 200, "PickPlaceCan": 350, "NutAssemblySquare": 320}[task]
+        limit = get_task(task).horizon
         a, b = (sorted(json.loads(f.read_text())["episodes"], key=lambda e: e["seed"]) for f in (ours, theirs))
         assert [e["seed"] for e in a] == [e["seed"] for e in b]
         short = PairedComparison.from_outcomes(*([e["success"] and e["steps"] <= limit for e in x] for x in (a, b)))
