@@ -229,15 +229,17 @@ class Experiment:
         # collection first (it runs its own worker processes), then trainings; each finished training
         # queues its evaluations behind the remaining trainings
         datasets: dict[tuple[str, str], Path] = {}
+        nominal_data = any(c != "viewpoint" for c in a.conditions)  # else only the viewpoint data is trained on
         for task in a.tasks:
-            datasets[task, "nominal"] = self.collect(task, viewpoint=False)
+            if nominal_data:
+                datasets[task, "nominal"] = self.collect(task, viewpoint=False)
             if task in self.viewpoint_tasks():
                 datasets[task, "viewpoint"] = self.collect(task, viewpoint=True)
         trainings: list[Training] = []
         for task in a.tasks:
-            for demos in a.demos:
-                for policy in a.policies:
-                    if any(c != "viewpoint" for c in a.conditions):
+            if (task, "nominal") in datasets:
+                for demos in a.demos:
+                    for policy in a.policies:
                         trainings.append(Training(task, demos, policy, "nominal"))
             if (task, "viewpoint") in datasets:
                 for demos in a.viewpoint_demos:

@@ -173,6 +173,25 @@ def test_experiment_refuses_viewpoint_tasks_outside_the_grid(tmp_path, capsys):
     assert not (tmp_path / "data").exists()
 
 
+def test_experiment_with_only_the_viewpoint_condition_collects_and_trains_only_viewpoint_data(tmp_path, monkeypatch):
+    """``--conditions viewpoint``: no nominal demonstrations are collected and nothing is trained on them."""
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    args = experiment.parse_args(["--tasks", "Stack", "--demos", "2", "--policies", "diffpo", "--conditions", "viewpoint",
+                                  "--viewpoint-tasks", "Stack", "--train-steps", "5", "--out", str(tmp_path)])
+    exp = experiment.Experiment(args)
+    calls: list[tuple] = []
+    monkeypatch.setattr(exp, "collect", lambda task, viewpoint: calls.append(("collect", task, viewpoint))
+                        or tmp_path / "data" / f"{task}{'-viewpoint' if viewpoint else ''}")
+    monkeypatch.setattr(exp, "train", lambda dataset, job: calls.append(("train", dataset.name, job.data))
+                        or tmp_path / "runs" / job.policy)
+    monkeypatch.setattr(exp, "evaluate", lambda run_dir, cell: calls.append(("evaluate", cell.condition)))
+    monkeypatch.setattr(exp, "write", lambda: None)
+    exp.run()
+    assert calls == [("collect", "Stack", True), ("train", "Stack-viewpoint", "viewpoint"), ("evaluate", "viewpoint")]
+
+
 def test_experiment_gives_each_policy_its_steps_and_overrides(tmp_path, monkeypatch):
     """--policy-steps and --policy-set reach only the named policy's train.py command, and the table says so."""
     sys.path.insert(0, str(ROOT / "examples" / "raven"))
