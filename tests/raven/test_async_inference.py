@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 import torch
 import yaml
+from example_scripts import load_script
 from hypothesis import assume, given, settings
 from hypothesis import strategies as st
 
@@ -323,13 +324,7 @@ def test_a_failing_background_prediction_stops_the_arm_and_propagates():
 
 
 def test_deploy_takes_a_checkpoint_or_an_onnx_file(capsys):
-    import importlib.util
-    from pathlib import Path
-
-    script = Path(__file__).resolve().parents[2] / "examples" / "raven" / "deploy.py"
-    spec = importlib.util.spec_from_file_location("raven_deploy_script_args", script)
-    deploy = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(deploy)
+    deploy = load_script("deploy")
     args = deploy.parse_args(["--onnx", "pick.onnx", "--config", "robot.yaml"])
     assert args.onnx == "pick.onnx" and args.checkpoint is None
     assert deploy.parse_args(["--checkpoint", "runs/pick", "--config", "robot.yaml"]).onnx is None

@@ -16,9 +16,9 @@ import pytest
 from raven.data import DatasetWriter, EpisodeDataset
 from raven.data.check import QUARANTINE_DIR, check_dataset, repair_dataset
 from raven.errors import DatasetError
+from example_scripts import load_script
 from test_data_format import make_episode
 
-ROOT = Path(__file__).resolve().parents[2]
 
 
 def _dataset(tmp_path, n=3, **meta):
@@ -137,13 +137,9 @@ def test_one_episode_per_key_whatever_the_number_of_writers(tmp_path):
 
 
 def test_check_dataset_script(tmp_path, capsys):
-    import importlib.util
-
     from raven.cli import run_main
 
-    spec = importlib.util.spec_from_file_location("check_dataset_script", ROOT / "examples" / "raven" / "check_dataset.py")
-    script = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(script)
+    script = load_script("check_dataset")
     root = _dataset(tmp_path, n=2)
     _truncate(root / "episodes" / "episode_000000.h5")
     assert run_main(script.main, [str(root)]) == 1

@@ -3,14 +3,13 @@ states stamped in the future or stale stop the loop, and a gripper-size mismatch
 
 from __future__ import annotations
 
-import importlib.util
 import time
-from pathlib import Path
 from types import SimpleNamespace
 
 import numpy as np
 import pytest
 import torch
+from example_scripts import load_script
 from hypothesis import given, settings
 
 from geotok.groups import SE3
@@ -21,7 +20,6 @@ from raven.real.factory import move_home
 from raven.real.protocols import ArmState, CameraFrame
 from raven.real.safety import SafetyFilter, SafetyLimits, SafetyViolation
 
-ROOT = Path(__file__).resolve().parents[2]
 LIMITS = SafetyLimits(workspace_min=(0.2, -0.4, 0.0), workspace_max=(0.8, 0.4, 0.5))
 
 
@@ -137,15 +135,8 @@ def test_the_control_loop_stops_on_a_stale_arm_state():
     assert arm.stopped >= 1
 
 
-def _deploy_module():
-    spec = importlib.util.spec_from_file_location("raven_deploy_script", ROOT / "examples" / "raven" / "deploy.py")
-    module = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(module)
-    return module
-
-
 def test_check_policy_matches_refuses_a_gripper_size_mismatch():
-    deploy = _deploy_module()
+    deploy = load_script("deploy")
 
     class Camera:
         def grab(self):
