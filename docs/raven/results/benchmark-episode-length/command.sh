@@ -23,6 +23,11 @@ for s in 00016800 00025200; do  # the baseline's 3-budget run (diffpo-stack-curv
   python examples/raven/eval.py --checkpoint runs/diffpo-Stack-3x/checkpoints/step_$s --task Stack --episodes 50 \
     --seed 100000 --workers 2 --videos 0 --max-steps benchmark --out runs/diffpo-Stack-3x/eval-Stack-400steps-step$s
 done
+# added 2026-12-18: the Diffusion Policy baseline's 45-minute checkpoints of diffpo-stack-viewpoint-45min and
+# diffpo-pickplacecan-45min (run with --workers 1 beside other jobs; seeded episodes give the same outcomes with any
+# number of workers). The earlier 6000-step PickPlaceCan run's file is diffpo-6000steps-PickPlaceCan-nominal-400steps.json.
+ev runs/diffpo-stack-viewpoint/runs/diffpo-Stack-viewpoint-50demos Stack eval-Stack-viewpoint-400steps --viewpoint
+ev runs/diffpo-pickplacecan/runs/diffpo-PickPlaceCan-50demos PickPlaceCan eval-PickPlaceCan-nominal-400steps
 # each result.json is copied here as <policy>-<task>-<condition>-400steps.json (diffpo-3x-step<N>-... for the
 # 3-budget run's checkpoints); then
 python docs/raven/results/benchmark-episode-length/table.py  # table.md

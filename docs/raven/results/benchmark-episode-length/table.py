@@ -26,8 +26,12 @@ PAIRS = [
     ("Stack", "world-frame", "raven", "stack-45min/raven-Stack-50demos/eval-Stack-world-frame.json"),
     ("Stack", "viewpoint", "raven", "stack-viewpoint-50demos/raven-Stack-viewpoint-50demos/eval-Stack-viewpoint.json"),
     ("Stack", "viewpoint", "bc", "stack-viewpoint-50demos/bc-Stack-viewpoint-50demos/eval-Stack-viewpoint.json"),
+    ("Stack", "viewpoint", "diffpo",
+     "diffpo-stack-viewpoint-45min/diffpo-Stack-viewpoint-50demos/eval-Stack-viewpoint.json"),
     ("PickPlaceCan", "nominal", "raven", "pickplacecan-50demos/raven-PickPlaceCan-50demos/eval-PickPlaceCan-nominal.json"),
-    ("PickPlaceCan", "nominal", "diffpo",
+    ("PickPlaceCan", "nominal", "diffpo", "diffpo-pickplacecan-45min/diffpo-PickPlaceCan-50demos/eval-PickPlaceCan-nominal.json"),
+    # the baseline's earlier PickPlaceCan run, 6000 steps (0.71 of the budget)
+    ("PickPlaceCan", "nominal", "diffpo-6000steps",
      "diffpo-stack-pickplacecan-50demos/diffpo-PickPlaceCan-50demos/eval-PickPlaceCan-nominal.json"),
     ("NutAssemblySquare", "nominal", "raven",
      "nutassemblysquare-50demos/raven-NutAssemblySquare-50demos/eval-NutAssemblySquare-nominal.json"),
