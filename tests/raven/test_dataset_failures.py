@@ -20,7 +20,6 @@ from example_scripts import load_script
 from test_data_format import make_episode
 
 
-
 def _dataset(tmp_path, n=3, **meta):
     root = tmp_path / "ds"
     w = DatasetWriter(root, {"task": "Lift", **meta}, compression=None)
