@@ -44,7 +44,8 @@ import subprocess
 import sys
 import threading
 import time
-from concurrent.futures import Future, ThreadPoolExecutor
+from collections import deque
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -226,8 +227,8 @@ class Experiment:
     def run(self) -> None:
         a = self.args
         start = time.perf_counter()
-        # collection first (it runs its own worker processes), then trainings; each finished training
-        # queues its evaluations behind the remaining trainings
+        # collection first (it runs its own worker processes), then trainings; each finished training's
+        # evaluations run before the trainings not yet started, so results arrive while the rest train
         datasets: dict[tuple[str, str], Path] = {}
         nominal_data = any(c != "viewpoint" for c in a.conditions)  # else only the viewpoint data is trained on
         for task in a.tasks:
@@ -246,35 +247,42 @@ class Experiment:
                     for policy in a.policies:
                         trainings.append(Training(task, demos, policy, "viewpoint"))
 
-        with ThreadPoolExecutor(max_workers=a.jobs) as pool:
-            evals: list[Future] = []
-
-            def trained(job: Training, future: Future) -> None:
-                if future.exception() is not None:
-                    return
-                conditions = ["viewpoint"] if job.data == "viewpoint" else [c for c in a.conditions if c != "viewpoint"]
-                for condition in conditions:
-                    evals.append(pool.submit(self.evaluate, future.result(), Cell(job.task, job.demos, job.policy, condition)))
-
-            futures = []
-            for job in trainings:
-                future = pool.submit(self.train, datasets[job.task, job.data], job)
-                future.add_done_callback(lambda f, job=job: trained(job, f))
-                futures.append(future)
-            while True:  # stop at the first failed step (its log names the cause)
-                steps = futures + list(evals)
-                failed = [f for f in steps if f.done() and f.exception() is not None]
-                if failed:
-                    for f in steps:
-                        f.cancel()
-                    raise failed[0].exception()
-                if all(f.done() for f in steps):
-                    break
-                time.sleep(1.0)
+        self._schedule(trainings, datasets)
         with self.lock:
             self.timings["total"] = round(time.perf_counter() - start, 1)
             self.write()
         print(self.table())
+
+    def _schedule(self, trainings: list["Training"], datasets: dict[tuple[str, str], Path]) -> None:
+        """Run ``trainings`` and their evaluations, ``args.jobs`` at a time.
+
+        A free slot takes a pending evaluation before the next training: a finished training's cells are in
+        ``results.json`` as soon as they are evaluated, not after every other training. At the first failed step
+        nothing new starts, the running steps finish, and its exception is raised (its log names the cause).
+        """
+        a = self.args
+        waiting_trainings = deque(trainings)
+        waiting_evals: deque[tuple[Path, Cell]] = deque()
+        running: dict[Future, Training | None] = {}  # a training's future -> its job; an evaluation's -> None
+        with ThreadPoolExecutor(max_workers=a.jobs) as pool:
+            while waiting_trainings or waiting_evals or running:
+                while len(running) < a.jobs and (waiting_evals or waiting_trainings):
+                    if waiting_evals:
+                        running[pool.submit(self.evaluate, *waiting_evals.popleft())] = None
+                    else:
+                        job = waiting_trainings.popleft()
+                        running[pool.submit(self.train, datasets[job.task, job.data], job)] = job
+                done, _ = wait(running, return_when=FIRST_COMPLETED)
+                for future in done:
+                    job = running.pop(future)
+                    if future.exception() is not None:
+                        waiting_trainings.clear()
+                        waiting_evals.clear()
+                        wait(running)
+                        raise future.exception()
+                    if job is not None:
+                        conditions = ["viewpoint"] if job.data == "viewpoint" else [c for c in a.conditions if c != "viewpoint"]
+                        waiting_evals.extend((future.result(), Cell(job.task, job.demos, job.policy, c)) for c in conditions)
 
     # -- outputs -------------------------------------------------------------------------------------
     def table(self) -> str:

@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -190,6 +191,42 @@ def test_experiment_with_only_the_viewpoint_condition_collects_and_trains_only_v
     monkeypatch.setattr(exp, "write", lambda: None)
     exp.run()
     assert calls == [("collect", "Stack", True), ("train", "Stack-viewpoint", "viewpoint"), ("evaluate", "viewpoint")]
+
+
+def test_experiment_evaluates_a_finished_training_before_starting_the_next(tmp_path, monkeypatch):
+    """A free slot takes a finished training's evaluations before the next training (its cells are in results.json
+    while the rest train); a failed step stops the experiment with its error and nothing new starts."""
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    args = experiment.parse_args(["--tasks", "Stack", "--demos", "2", "--policies", "raven", "bc", "--conditions",
+                                  "nominal", "world-frame", "--train-steps", "5", "--jobs", "1", "--out", str(tmp_path)])
+    exp = experiment.Experiment(args)
+    calls: list[tuple] = []
+    monkeypatch.setattr(exp, "collect", lambda task, viewpoint: tmp_path / "data" / task)
+
+    def train(dataset, job):  # slow enough that every training is waiting when the first one ends
+        calls.append(("train", job.policy))
+        time.sleep(0.2)
+        return tmp_path / job.policy
+
+    monkeypatch.setattr(exp, "train", train)
+    monkeypatch.setattr(exp, "evaluate", lambda run_dir, cell: calls.append(("evaluate", cell.policy, cell.condition)))
+    monkeypatch.setattr(exp, "write", lambda: None)
+    exp.run()
+    assert calls == [("train", "raven"), ("evaluate", "raven", "nominal"), ("evaluate", "raven", "world-frame"),
+                     ("train", "bc"), ("evaluate", "bc", "nominal"), ("evaluate", "bc", "world-frame")]
+
+    calls.clear()
+
+    def failing_evaluate(run_dir, cell):
+        calls.append(("evaluate", cell.policy, cell.condition))
+        raise RuntimeError("step eval failed (1); see its log")
+
+    monkeypatch.setattr(exp, "evaluate", failing_evaluate)
+    with pytest.raises(RuntimeError, match="step eval failed"):
+        exp.run()
+    assert calls == [("train", "raven"), ("evaluate", "raven", "nominal")]
 
 
 def test_experiment_gives_each_policy_its_steps_and_overrides(tmp_path, monkeypatch):
