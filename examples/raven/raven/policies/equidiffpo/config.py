@@ -48,7 +48,7 @@ class EquiDiffPoConfig:
 def cpu_small(cfg) -> None:
     """Learns within minutes on 2 CPU cores: 16 hidden regular fields, one residual block per stage, an action
     embedding of 8 regular fields, a ``(32, 64, 128)`` U-Net (run 8 times per sample, once per group element),
-    20 of the 100 DDPM steps at inference; batch 32, AdamW 1e-3 with 50 warm-up steps, EMA capped at 0.999
+    20 of the 100 DDPM steps at inference; batch 32, AdamW 2e-3 with 50 warm-up steps, EMA capped at 0.999
     (the shared cpu-small training settings), 1500 steps."""
     e = cfg.equidiffpo
     e.enc_n_hidden = 16
