@@ -1,14 +1,19 @@
 #!/usr/bin/env bash
-# How this directory was made (2026-12-18, the 2-core CPU, two steps at once, one thread each, nothing else
-# running but a 4-minute test run at the start; commit a9a1b5a, whose experiment.py runs a finished training's
-# evaluations before the trainings not yet started; the first 14 minutes ran at 2d5f818 and were resumed from
-# their checkpoints, train.max_minutes counting the seconds each checkpoint recorded).
+# How this directory was made (2026-12-18, the 2-core CPU, two steps at once, one thread each; commit a9a1b5a,
+# whose experiment.py runs a finished training's evaluations before the trainings not yet started).
 # Issue 14 item 7: the policies of the comparison set not yet measured on Stack (EquiDiffPo, ACT, RAVEN-abs),
 # each given the 45 minutes of training of the other policies' Stack cells (train.max_minutes), on the 50
 # scripted Stack demonstrations (collect.py --task Stack --episodes 50 --seed 0, the demonstrations of
 # stack-45min) and the 50 viewpoint-perturbed ones of diffpo-stack-viewpoint-45min (copied into data/), evaluated
 # on the same 50 seeded episodes (seeds 100000-100049) as RAVEN, bc and the Diffusion Policy baseline there.
+# The invocation was stopped and resumed twice (each training goes on from its last checkpoint, and
+# train.max_minutes counts the training seconds the checkpoint recorded, so no budget was lost or gained):
+# - after 14 minutes, to move from 2d5f818 to a9a1b5a (the scheduling above); a 4-minute test ran meanwhile;
+# - after 75 minutes, with --policies reordered (act raven-abs equidiffpo, as below, instead of equidiffpo act
+#   raven-abs), so that ACT's viewpoint training ran before EquiDiffPo's within the session; EquiDiffPo's
+#   viewpoint training (8 minutes done then) and RAVEN-abs's were left for the session's end (see results.md).
+# While RAVEN-abs's viewpoint training ran, the docs build and a few test files ran on the other core.
 export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl OMP_NUM_THREADS=1
 python examples/raven/experiment.py --tasks Stack --demos 50 --viewpoint-demos 50 --viewpoint-tasks Stack \
-  --policies equidiffpo act raven-abs --conditions nominal world-frame viewpoint --train-minutes 45 --batch-size 32 \
+  --policies act raven-abs equidiffpo --conditions nominal world-frame viewpoint --train-minutes 45 --batch-size 32 \
   --eval-episodes 50 --workers 2 --jobs 2 --videos 1 --out runs/comparison-stack
