@@ -193,8 +193,9 @@ def test_learns_and_acts_through_train(dataset, tmp_path):
         arm = next(iter(action.values()))
         assert arm["target_pos"].shape == (3,) and arm["target_quat_wxyz"].shape == (4,) and arm["gripper"].shape == (1,)
         assert np.linalg.norm(arm["target_quat_wxyz"]) == pytest.approx(1.0, abs=1e-9)
-    # without temporal ensembling, the usual queue of n_action_steps
-    policy.temporal_agg = False
+    # without temporal ensembling (an inference setting: eval.py --set act.temporal_agg=false), the usual queue
+    policy = load_policy(run_dir, overrides=["act.temporal_agg=false"])
+    assert not policy.temporal_agg
     policy.reset()
     policy.select_action(episode.observation(0))
     assert len(policy._actions) == policy.n_action_steps - 1

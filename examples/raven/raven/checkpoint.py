@@ -127,9 +127,11 @@ def save_model(directory: str | os.PathLike, state_dict: Mapping[str, Tensor], c
     atomic_write_bytes(directory / CONFIG_FILE, config.to_json().encode())
 
 
-#: config fields that may differ at inference from training (the weights do not depend on them)
+#: config fields that may differ at inference from training (the weights do not depend on them): the flow's
+#: sampling, the executed steps, the denoising steps of the diffusion baselines and ACT's temporal ensembling
 INFERENCE_OVERRIDES = (
     "flow.num_steps", "flow.schedule", "flow.exp_scale", "flow.sample_noise_scale", "model.n_action_steps",
+    "diffpo.num_inference_steps", "equidiffpo.num_inference_steps", "act.temporal_agg", "act.temporal_agg_k",
 )  # fmt: skip
 
 
@@ -145,7 +147,7 @@ def load_model(
 
     Args:
         overrides: ``"section.field=value"`` changes of inference settings (sampling steps, start
-            noise, executed steps: :data:`INFERENCE_OVERRIDES`); others are refused by name.
+            noise, executed steps, temporal ensembling: :data:`INFERENCE_OVERRIDES`); others are refused by name.
 
     Returns:
         ``(model, config)``, the model in eval mode on ``device``.
