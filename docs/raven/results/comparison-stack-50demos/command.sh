@@ -17,3 +17,8 @@ export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl OMP_NUM_THREADS=1
 python examples/raven/experiment.py --tasks Stack --demos 50 --viewpoint-demos 50 --viewpoint-tasks Stack \
   --policies act raven-abs equidiffpo --conditions nominal world-frame viewpoint --train-minutes 45 --batch-size 32 \
   --eval-episodes 50 --workers 2 --jobs 2 --videos 1 --out runs/comparison-stack
+# and ACT's nominal checkpoint without temporal ensembling (8 executed steps per chunk; commit 61081f2's loader
+# accepts the override):
+python examples/raven/eval.py --checkpoint runs/comparison-stack/runs/act-Stack-50demos --task Stack --episodes 50 \
+  --seed 100000 --workers 1 --videos 0 --set act.temporal_agg=false \
+  --out runs/comparison-stack/runs/act-Stack-50demos/eval-Stack-nominal-no-ensembling
