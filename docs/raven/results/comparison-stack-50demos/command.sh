@@ -10,9 +10,12 @@
 # train.max_minutes counts the training seconds the checkpoint recorded, so no budget was lost or gained):
 # - after 14 minutes, to move from 2d5f818 to a9a1b5a (the scheduling above); a 4-minute test ran meanwhile;
 # - after 75 minutes, with --policies reordered (act raven-abs equidiffpo, as below, instead of equidiffpo act
-#   raven-abs), so that ACT's viewpoint training ran before EquiDiffPo's within the session; EquiDiffPo's
-#   viewpoint training (8 minutes done then) and RAVEN-abs's were left for the session's end (see results.md).
-# While RAVEN-abs's viewpoint training ran, the docs build and a few test files ran on the other core.
+#   raven-abs), so that ACT's viewpoint training ran before EquiDiffPo's within the session. EquiDiffPo's viewpoint
+#   training was stopped after about 15 of its minutes to free a core (not evaluated: results.md has no cell for it);
+#   RAVEN-abs's viewpoint training ran to its 45 minutes, then the invocation was stopped and its evaluation run by
+#   hand with two workers (seeded episodes: the outcomes do not depend on the workers), the tables rewritten from the
+#   finished steps.
+# While RAVEN-abs's viewpoint training ran, the docs build and tests ran on the other core.
 export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl OMP_NUM_THREADS=1
 python examples/raven/experiment.py --tasks Stack --demos 50 --viewpoint-demos 50 --viewpoint-tasks Stack \
   --policies act raven-abs equidiffpo --conditions nominal world-frame viewpoint --train-minutes 45 --batch-size 32 \
@@ -22,3 +25,6 @@ python examples/raven/experiment.py --tasks Stack --demos 50 --viewpoint-demos 5
 python examples/raven/eval.py --checkpoint runs/comparison-stack/runs/act-Stack-50demos --task Stack --episodes 50 \
   --seed 100000 --workers 1 --videos 0 --set act.temporal_agg=false \
   --out runs/comparison-stack/runs/act-Stack-50demos/eval-Stack-nominal-no-ensembling
+python examples/raven/eval.py --checkpoint runs/comparison-stack/runs/raven-abs-Stack-viewpoint-50demos --task Stack \
+  --episodes 50 --workers 2 --seed 100000 --videos 1 --viewpoint \
+  --out runs/comparison-stack/runs/raven-abs-Stack-viewpoint-50demos/eval-Stack-viewpoint
