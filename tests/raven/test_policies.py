@@ -50,6 +50,8 @@ def test_registry_lookup_and_errors():
         register_policy("other", int, RavenModel)
     with pytest.raises(ValueError, match="already registered"):
         register_policy("raven", Other, RavenModel)
+    with pytest.raises(ValueError, match=r"inference_fields: \['y'\] are not fields of Other"):
+        register_policy("other", Other, RavenModel, inference_fields=("x", "y"))
 
 
 def test_config_sections_per_policy_round_trip():

@@ -196,6 +196,8 @@ def test_learns_and_acts_through_train(dataset, tmp_path):
     # without temporal ensembling (an inference setting: eval.py --set act.temporal_agg=false), the usual queue
     policy = load_policy(run_dir, overrides=["act.temporal_agg=false"])
     assert not policy.temporal_agg
+    with pytest.raises(ValueError, match=r"overrides: \['act.kl_weight'\] change what the weights were trained for"):
+        load_policy(run_dir, overrides=["act.kl_weight=1"])  # a training field of ACT's own section
     policy.reset()
     policy.select_action(episode.observation(0))
     assert len(policy._actions) == policy.n_action_steps - 1

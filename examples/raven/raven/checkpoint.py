@@ -127,11 +127,10 @@ def save_model(directory: str | os.PathLike, state_dict: Mapping[str, Tensor], c
     atomic_write_bytes(directory / CONFIG_FILE, config.to_json().encode())
 
 
-#: config fields that may differ at inference from training (the weights do not depend on them): the flow's
-#: sampling, the executed steps, the denoising steps of the diffusion baselines and ACT's temporal ensembling
+#: shared config fields that may differ at inference from training (the weights do not depend on them): the
+#: flow's sampling and the executed steps; a policy adds its own (``inference_fields`` of its registration)
 INFERENCE_OVERRIDES = (
     "flow.num_steps", "flow.schedule", "flow.exp_scale", "flow.sample_noise_scale", "model.n_action_steps",
-    "diffpo.num_inference_steps", "equidiffpo.num_inference_steps", "act.temporal_agg", "act.temporal_agg_k",
 )  # fmt: skip
 
 
@@ -147,14 +146,15 @@ def load_model(
 
     Args:
         overrides: ``"section.field=value"`` changes of inference settings (sampling steps, start
-            noise, executed steps, temporal ensembling: :data:`INFERENCE_OVERRIDES`); others are refused by name.
+            noise, executed steps: :data:`INFERENCE_OVERRIDES`, and the policy's own ``inference_fields``, such as
+            ACT's temporal ensembling); others are refused by name.
 
     Returns:
         ``(model, config)``, the model in eval mode on ``device``.
     """
     from safetensors.torch import load_file
 
-    from raven.policies import build_model
+    from raven.policies import build_model, get_policy
 
     ckpt = latest_checkpoint(path)
     if ckpt is None:
@@ -165,11 +165,13 @@ def load_model(
         raise UserError(f"{ckpt / CONFIG_FILE}: damaged or not a RAVEN config ({type(exc).__name__}: {exc})") from None
     if overrides:
         pairs = parse_overrides(list(overrides))
-        refused = [k for k, _ in pairs if k.replace("-", "_") not in INFERENCE_OVERRIDES]
+        spec = get_policy(config.policy)
+        allowed = (*INFERENCE_OVERRIDES, *(f"{spec.section}.{f}" for f in spec.inference_fields))
+        refused = [k for k, _ in pairs if k.replace("-", "_") not in allowed]
         if refused:
             raise UserError(
                 f"overrides: {refused} change what the weights were trained for; at inference only "
-                f"{list(INFERENCE_OVERRIDES)} may be overridden"
+                f"{list(allowed)} may be overridden"
             )
         apply_overrides(config, pairs)
     config.model.pretrained_backbone = None  # the checkpoint has the weights

@@ -41,6 +41,9 @@ class PolicySpec:
             built as ``closed_loop_cls(model, config, device=..., **kwargs)``; default
             :class:`raven.policy.RavenPolicy`.
         summary: one line for ``--help`` and error messages.
+        inference_fields: fields of its own section that only the closed loop or the sampler reads, so a
+            checkpoint may be evaluated with other values (``eval.py --set <section>.<field>=...``; the shared
+            ones are :data:`raven.checkpoint.INFERENCE_OVERRIDES`).
     """
 
     name: str
@@ -52,6 +55,7 @@ class PolicySpec:
     fit_statistics: Callable[..., None] | None = None
     closed_loop_cls: type | None = None
     summary: str = ""
+    inference_fields: tuple[str, ...] = ()
 
     def build_model(self, config: "Config") -> Any:
         """The untrained network for ``config``."""
@@ -86,6 +90,7 @@ def register_policy(
     fit_statistics: Callable[..., None] | None = None,
     closed_loop_cls: type | None = None,
     summary: str = "",
+    inference_fields: tuple[str, ...] = (),
 ) -> PolicySpec:
     """Register a policy under ``name`` (lower case, digits and ``-``).
 
@@ -101,6 +106,8 @@ def register_policy(
         fit_statistics: a function fitting the statistics, when the model has no ``fit_statistics`` method.
         closed_loop_cls: a closed-loop wrapper other than :class:`raven.policy.RavenPolicy`.
         summary: one line describing the policy.
+        inference_fields: fields of ``config_cls`` that may differ at inference from training (the weights do
+            not depend on them).
 
     Re-registering a name with the same classes is a no-op (a module imported twice); other clashes raise.
     """
@@ -111,6 +118,10 @@ def register_policy(
     if not isinstance(model_cls, type):
         raise TypeError(f"model_cls: expected a class, got {model_cls!r}")
     section = section or name.replace("-", "_")
+    known = {f.name for f in dataclasses.fields(config_cls)}
+    unknown = [f for f in inference_fields if f not in known]
+    if unknown:
+        raise ValueError(f"inference_fields: {unknown} are not fields of {config_cls.__name__}")
     spec = PolicySpec(
         name=name,
         config_cls=config_cls,
@@ -121,6 +132,7 @@ def register_policy(
         fit_statistics=fit_statistics,
         closed_loop_cls=closed_loop_cls,
         summary=summary,
+        inference_fields=tuple(inference_fields),
     )
     old = _REGISTRY.get(name)
     if old is not None:

@@ -17,4 +17,5 @@ SPEC = register_policy(
     presets={"cpu-small": cpu_small, "paper": paper},
     closed_loop_cls=ACTPolicy,
     summary="ACT: transformer encoder-decoder with a CVAE over the action chunk, temporal ensembling",
+    inference_fields=("temporal_agg", "temporal_agg_k"),
 )

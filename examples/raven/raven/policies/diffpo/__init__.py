@@ -22,4 +22,5 @@ SPEC = register_policy(
     presets={"cpu-small": _cpu_small},
     fit_statistics=lambda model, dataset, **kw: fit_diffpo_normalizer(model, dataset),
     summary="Diffusion Policy: ResNet features, 1D U-Net denoising absolute actions (DDPM)",
+    inference_fields=("num_inference_steps",),
 )
