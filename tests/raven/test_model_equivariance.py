@@ -12,6 +12,8 @@ for one or two arms and a mix of pinhole and fisheye cameras, in float64 to ~1e-
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 import torch
@@ -22,6 +24,7 @@ from geotok.groups import SE3, quat_wxyz_to_matrix
 from geotok.testing import GroupAction, assert_equivariant, invariant, transform_points, transform_tokens
 from geotok.testing.strategies import se3_elements
 
+from raven.blending import BLENDINGS
 from raven.config import preset
 from raven.model import RavenModel
 from raven.policy import RavenPolicy
@@ -150,6 +153,18 @@ def test_relative_actions_depend_on_the_observation():
     assert (model.sample(moved, noise=noise) - base).abs().max() > 1e-6
 
 
+def numpy_steps(o: dict, camera_models) -> list[dict]:
+    """The steps of a batch-of-one history (``random_obs``) as numpy observations of the policy API."""
+    out = []
+    for s in range(next(iter(o["robots"].values()))["eef_pos"].shape[1]):
+        cams = {c: {"rgb": v["rgb"][0, s].permute(1, 2, 0).numpy(), "intrinsics": v["intrinsics"][0, s].numpy(),
+                    "extrinsics": v["extrinsics"][0, s].numpy(), "model": m, "distortion": v["distortion"][0, s].numpy()}
+                for (c, v), m in zip(o["cameras"].items(), camera_models)}
+        robots = {r: {k: x[0, s].numpy() for k, x in v.items()} for r, v in o["robots"].items()}
+        out.append({"cameras": cams, "robots": robots})
+    return out
+
+
 @settings(max_examples=5)
 @given(g=se3_elements(dtype=torch.float64, max_translation=10.0), seed=st.integers(0, 2**16))
 def test_policy_absolute_targets_move_with_the_world(g, seed):
@@ -159,23 +174,12 @@ def test_policy_absolute_targets_move_with_the_world(g, seed):
     model = make_model(cfg, seed % 3)
     obs_t = random_obs(cfg, batch=1, seed=seed)
 
-    def steps(o):
-        out = []
-        for s in range(cfg.model.n_obs_steps):
-            cams = {c: {"rgb": v["rgb"][0, s].permute(1, 2, 0).numpy(), "intrinsics": v["intrinsics"][0, s].numpy(),
-                        "extrinsics": v["extrinsics"][0, s].numpy(), "model": m,
-                        "distortion": v["distortion"][0, s].numpy()}
-                    for (c, v), m in zip(o["cameras"].items(), cfg.model.camera_models)}
-            robots = {r: {k: x[0, s].numpy() for k, x in v.items()} for r, v in o["robots"].items()}
-            out.append({"cameras": cams, "robots": robots})
-        return out
-
     noise = torch.randn(model.noise_shape(1), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
 
     def run(o):
         policy = RavenPolicy(model, cfg)
         policy.reset()
-        first, second = steps(o)
+        first, second = numpy_steps(o, cfg.model.camera_models)
         policy.predict_action_chunk(first, noise=noise)
         return policy.predict_action_chunk(second, noise=noise)
 
@@ -189,6 +193,37 @@ def test_policy_absolute_targets_move_with_the_world(g, seed):
         Rb = quat_wxyz_to_matrix(torch.as_tensor(b[r]["target_quat_wxyz"])).numpy()
         np.testing.assert_allclose(Rb, R @ Ra, atol=1e-7)
         np.testing.assert_allclose(b[r]["gripper"], a[r]["gripper"], atol=1e-9)
+
+
+@settings(max_examples=6)
+@given(g=se3_elements(dtype=torch.float64, max_translation=10.0), seed=st.integers(0, 2**16),
+       blending=st.sampled_from(BLENDINGS), n_action_steps=st.integers(1, 3))
+def test_closed_loop_actions_move_with_the_world(g, seed, blending, n_action_steps):
+    """select_action over an episode, re-planning every ``n_action_steps`` and blending the overlapping chunks
+    (``model.chunk_blending``): every executed target moves with the world (the same seeded flow noise)."""
+    cfg = tiny_config(1)
+    cfg.model.crop_size = IMAGE - 4
+    cfg.model.n_action_steps, cfg.model.chunk_blending, cfg.model.ensemble_decay = n_action_steps, blending, 0.3
+    model = make_model(cfg, seed % 3)
+    episode_cfg = preset("cpu-small")
+    episode_cfg.model = dataclasses.replace(cfg.model, n_obs_steps=7)  # random_obs draws 7 steps of one episode
+    episode = random_obs(episode_cfg, batch=1, seed=seed)
+
+    def run(o):
+        policy = RavenPolicy(model, cfg, generator=torch.Generator().manual_seed(seed))
+        policy.reset()
+        return [policy.select_action(step) for step in numpy_steps(o, cfg.model.camera_models)]
+
+    a = run(episode)
+    b = run(transform_observation(episode, g))
+    R, t = g.rotation.numpy(), g.translation.numpy()
+    for step_a, step_b in zip(a, b):
+        pa, pb = step_a["robot0"], step_b["robot0"]
+        np.testing.assert_allclose(pb["target_pos"], R @ pa["target_pos"] + t, atol=1e-7 * (1 + np.abs(t).max()))
+        Ra = quat_wxyz_to_matrix(torch.as_tensor(pa["target_quat_wxyz"])).numpy()
+        Rb = quat_wxyz_to_matrix(torch.as_tensor(pb["target_quat_wxyz"])).numpy()
+        np.testing.assert_allclose(Rb, R @ Ra, atol=1e-7)
+        np.testing.assert_allclose(pb["gripper"], pa["gripper"], atol=1e-9)
 
 
 @settings(max_examples=10)

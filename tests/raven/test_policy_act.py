@@ -16,7 +16,6 @@ from raven.config import preset
 from raven.data import EpisodeDataset
 from raven.policies import build_model, get_policy
 from raven.policies.act import ACTModel, ACTPolicy
-from raven.policies.act.closed_loop import ensemble
 from raven.policies.act.model import sine_positions_2d
 from raven.training import train
 
@@ -146,29 +145,12 @@ def test_errors():
         batch["action"][r] = {k: v[:, :10] for k, v in batch["action"][r].items()}
     with pytest.raises(ValueError, match="model.horizon"):
         model.compute_loss(batch)
-    with pytest.raises(ValueError, match="predictions"):
-        ensemble([], 0.01)
 
 
 def test_sine_positions_2d_distinguish_cells():
     pos = sine_positions_2d(3, 4, 16)
     assert pos.shape == (12, 16)
     assert torch.cdist(pos, pos).add(torch.eye(12) * 10).min() > 1e-3
-
-
-def test_temporal_ensembling_weights_the_oldest_prediction_most():
-    def pred(x, q):
-        q = np.asarray(q, dtype=np.float64)
-        return {"robot0": {"target_pos": np.full(3, x), "target_quat_wxyz": q / np.linalg.norm(q), "gripper": np.array([x])}}
-
-    k = 0.5
-    out = ensemble([pred(0.0, [1, 0, 0, 0]), pred(1.0, [-1, 0, 0, 0])], k)["robot0"]  # the same rotation, both signs
-    w1 = np.exp(-k) / (1 + np.exp(-k))
-    np.testing.assert_allclose(out["target_pos"], np.full(3, w1))
-    np.testing.assert_allclose(out["gripper"], [w1])
-    np.testing.assert_allclose(out["target_quat_wxyz"], [1, 0, 0, 0], atol=1e-12)
-    single = ensemble([pred(2.0, [0, 1, 0, 0])], k)["robot0"]
-    np.testing.assert_allclose(single["target_pos"], np.full(3, 2.0))
 
 
 def test_learns_and_acts_through_train(dataset, tmp_path):
@@ -188,16 +170,18 @@ def test_learns_and_acts_through_train(dataset, tmp_path):
     assert policy.needs_frames()
     first = policy.select_action(episode.observation(0))
     second = policy.select_action(episode.observation(1))  # a chunk per step, ensembled with the previous one
-    assert len(policy._pending) == cfg.model.horizon - 1  # the steps after this one that a chunk covers
+    # ACT's temporal ensembling is RavenPolicy's "ensemble" blending with a prediction per step and ACT's k
+    assert (policy.blending, policy.n_action_steps, policy._blender.ensemble_decay) == ("ensemble", 1, cfg.act.temporal_agg_k)
+    assert len(policy._blender.chunks) == 2 and policy.needs_frames()
     for action in (first, second):
         arm = next(iter(action.values()))
         assert arm["target_pos"].shape == (3,) and arm["target_quat_wxyz"].shape == (4,) and arm["gripper"].shape == (1,)
-        assert np.linalg.norm(arm["target_quat_wxyz"]) == pytest.approx(1.0, abs=1e-9)
+        assert np.linalg.norm(arm["target_quat_wxyz"]) == pytest.approx(1.0, abs=1e-6)  # float32 network
     # without temporal ensembling (an inference setting: eval.py --set act.temporal_agg=false), the usual queue
     policy = load_policy(run_dir, overrides=["act.temporal_agg=false"])
-    assert not policy.temporal_agg
+    assert not policy.temporal_agg and (policy.blending, policy.n_action_steps) == ("none", cfg.model.n_action_steps)
     with pytest.raises(ValueError, match=r"overrides: \['act.kl_weight'\] change what the weights were trained for"):
         load_policy(run_dir, overrides=["act.kl_weight=1"])  # a training field of ACT's own section
     policy.reset()
     policy.select_action(episode.observation(0))
-    assert len(policy._actions) == policy.n_action_steps - 1
+    assert not policy.needs_frames()  # the next prediction is n_action_steps away

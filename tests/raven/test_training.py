@@ -180,6 +180,45 @@ def test_policy_executes_the_first_8_of_16_and_keeps_a_two_step_history(dataset,
         policy.select_action({"cameras": {}, "robots": obs[0]["robots"]})
 
 
+def test_policy_ensembles_the_chunks_that_cover_a_step(dataset, tmp_path):
+    """model.chunk_blending=ensemble (an inference override): a chunk every n_action_steps steps, and each step's
+    position and gripper the exp(-k i)-weighted mean of every chunk covering it (i = 0 the oldest); a unit
+    quaternion between the chunks' rotations; every observation read with n_action_steps=1."""
+    k = 0.5
+    policy = load_policy(untrained_checkpoint(dataset, tmp_path),
+                         overrides=["model.chunk_blending=ensemble", f"model.ensemble_decay={k}", "model.n_action_steps=4"])
+    assert (policy.blending, policy.n_action_steps) == ("ensemble", 4)
+    chunks, predict = [], policy._predict
+    policy._predict = lambda noise: chunks.append(predict(noise)) or chunks[-1]
+    obs, _ = make_episode(np.random.default_rng(3), size=40)
+    policy.reset()
+    actions = [policy.select_action(obs[t]) for t in range(20)]
+    assert len(chunks) == 5  # predictions at steps 0, 4, 8, 12, 16
+    for t, action in enumerate(actions):
+        live = [(i, chunk) for i, chunk in enumerate(chunks) if 4 * i <= t < 4 * i + 16]  # oldest first
+        w = np.exp(-k * np.arange(len(live)))
+        w = w / w.sum()
+        arm = action["robot0"]
+        for f in ("target_pos", "gripper"):
+            expected = sum(wi * chunk["robot0"][f][t - 4 * i] for wi, (i, chunk) in zip(w, live))
+            np.testing.assert_allclose(arm[f], expected, rtol=0, atol=1e-12, err_msg=f"step {t}, {f}")
+        assert np.linalg.norm(arm["target_quat_wxyz"]) == pytest.approx(1.0, abs=1e-6)  # float32 network
+        if len(live) == 1:  # the first chunk alone: its own step, exactly
+            np.testing.assert_array_equal(arm["target_quat_wxyz"], chunks[0]["robot0"]["target_quat_wxyz"][t])
+    policy.reset()  # forgets the chunks: the next step is the new first chunk's own
+    first = policy.select_action(obs[0])
+    np.testing.assert_array_equal(first["robot0"]["target_pos"], chunks[-1]["robot0"]["target_pos"][0])
+
+    every_step = load_policy(untrained_checkpoint(dataset, tmp_path / "b"),
+                             overrides=["model.chunk_blending=ensemble", "model.n_action_steps=1"])
+    every_step.reset()
+    for t in range(3):
+        assert every_step.needs_frames()  # a prediction per step reads every observation
+        every_step.select_action(obs[t])
+    with pytest.raises(ValueError, match="model.chunk_blending"):
+        load_policy(untrained_checkpoint(dataset, tmp_path / "c"), overrides=["model.chunk_blending=average"])
+
+
 def test_policy_reads_frames_only_when_a_prediction_needs_them(dataset, tmp_path):
     """needs_frames() is True exactly for the To = 2 observations before each prediction; the others may come
     without rgb and give the same actions; a prediction from a history without frames is refused by name."""

@@ -128,9 +128,11 @@ def save_model(directory: str | os.PathLike, state_dict: Mapping[str, Tensor], c
 
 
 #: shared config fields that may differ at inference from training (the weights do not depend on them): the
-#: flow's sampling and the executed steps; a policy adds its own (``inference_fields`` of its registration)
+#: flow's sampling, the executed steps and the blending of overlapping chunks; a policy adds its own
+#: (``inference_fields`` of its registration)
 INFERENCE_OVERRIDES = (
     "flow.num_steps", "flow.schedule", "flow.exp_scale", "flow.sample_noise_scale", "model.n_action_steps",
+    "model.chunk_blending", "model.ensemble_decay",
 )  # fmt: skip
 
 

@@ -62,7 +62,9 @@ class ModelConfig:
     dropout: float = 0.0  # dropout in the transformer blocks
     n_obs_steps: int = 2  # observation steps in the history (To: t-1, t)
     horizon: int = 16  # predicted action steps per chunk (Ta)
-    n_action_steps: int = 8  # of the predicted steps, executed before predicting again
+    n_action_steps: int = 8  # of the predicted steps, executed before predicting again (the re-planning period)
+    chunk_blending: str = "none"  # closed loop: none (execute each chunk's steps) | ensemble (ACT's temporal ensembling of every chunk covering a step) | crossfade (raven.blending)
+    ensemble_decay: float = 0.01  # chunk_blending=ensemble: ACT's k in the weights exp(-k i), i = 0 the oldest chunk
     crop_size: int = 76  # square crop of every frame (random at training, centre at evaluation); intrinsics follow
     time_embedding_dim: int = 64  # RAVEN: width of the flow-time embedding
     time_embedding_scale: float = 20.0  # RAVEN: flow time scaled by this before its sinusoidal embedding

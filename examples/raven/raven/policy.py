@@ -14,7 +14,15 @@ Each frame is (optionally resized and) centre-cropped exactly like the validatio
 intrinsics updated (:func:`raven.data.transforms.center_crop_observation`). The last ``To = 2``
 observations form the history (the first one is repeated after :meth:`RavenPolicy.reset`). A chunk
 of ``Ta = 16`` relative actions is predicted, turned into absolute targets with the current
-end-effector poses, and the first ``n_action_steps = 8`` are queued and executed one per call.
+end-effector poses, and a new chunk is predicted every ``n_action_steps = 8`` calls.
+
+What each call executes is the business of a :class:`raven.blending.ChunkBlender` (``model.chunk_blending``):
+``"none"`` (the default, the paper's) executes the newest chunk's steps, so the first 8 of each chunk;
+``"ensemble"`` is ACT's temporal ensembling, every chunk that covers the step weighted ``exp(-k i)`` (``k =
+model.ensemble_decay``, ``i = 0`` the oldest), averaged on SE(3); with ``n_action_steps = 1`` that is ACT's closed
+loop, a prediction per step. ``"crossfade"`` fades each new chunk in over its overlap with the previous one.
+Every one of them is a weighted mean of poses computed in the world frame, so it keeps the policy's
+equivariance: moving the world moves each executed target with it.
 
 The history of a prediction is validated once, on the host, by the network's ``prepare_observation``
 (RAVEN's: :class:`raven.observation.ObservationProcessor`, which builds the camera models and ``SE3``
@@ -30,6 +38,7 @@ import numpy as np
 import torch
 from torch import Tensor
 
+from raven.blending import ChunkBlender, TimedChunk
 from raven.config import Config
 from raven.data.transforms import center_crop_observation, resize_observation
 from raven.model import RavenModel
@@ -48,8 +57,11 @@ class RavenPolicy:
         model: the network (put in eval mode here).
         config: its configuration (crop, resize, history and chunk sizes).
         device: where to run it.
-        n_action_steps: how many of the ``Ta`` predicted steps to execute before predicting again
+        n_action_steps: how many steps to execute before predicting again, 1 to ``Ta``
             (default ``config.model.n_action_steps``, 8).
+        blending: how overlapping chunks make each step's action, one of :data:`raven.blending.BLENDINGS`
+            (default ``config.model.chunk_blending``, ``"none"``).
+        ensemble_decay: ``k`` of the ``"ensemble"`` weights ``exp(-k i)`` (default ``config.model.ensemble_decay``).
         generator: optional ``torch.Generator`` for the flow noise (reproducible rollouts).
     """
 
@@ -60,6 +72,8 @@ class RavenPolicy:
         *,
         device: str | torch.device = "cpu",
         n_action_steps: int | None = None,
+        blending: str | None = None,
+        ensemble_decay: float | None = None,
         generator: torch.Generator | None = None,
     ) -> None:
         if not isinstance(model, torch.nn.Module) or not callable(getattr(model, "predict_absolute", None)):
@@ -71,17 +85,25 @@ class RavenPolicy:
         self.n_action_steps = int(n_action_steps or config.model.n_action_steps)
         if not 1 <= self.n_action_steps <= config.model.horizon:
             raise ValueError(f"n_action_steps: expected 1..{config.model.horizon}, got {self.n_action_steps}")
+        self.blending = config.model.chunk_blending if blending is None else blending
+        decay = config.model.ensemble_decay if ensemble_decay is None else ensemble_decay
+        try:
+            self._blender = ChunkBlender(self.blending, ensemble_decay=decay)
+        except ValueError as exc:  # name the config field the value came from
+            raise ValueError(f"model.chunk_blending / model.ensemble_decay: {exc}") from None
         self.generator = generator
         self._obs: deque[dict[str, Any]] = deque(maxlen=config.model.n_obs_steps)
-        self._actions: deque[dict[str, dict[str, np.ndarray]]] = deque()
+        self._tick = 0  # control steps executed since reset()
+        self._next_prediction = 0  # the tick of the next prediction
         #: the most recent predicted chunk (absolute targets per arm), e.g. for drawing it into a video
         self.last_chunk: dict[str, dict[str, np.ndarray]] | None = None
 
     # -- API ---------------------------------------------------------------------------------------
     def reset(self) -> None:
-        """Forget the observation history and the queued actions (call at the start of an episode)."""
+        """Forget the observation history and the predicted chunks (call at the start of an episode)."""
         self._obs.clear()
-        self._actions.clear()
+        self._blender.reset()
+        self._tick = self._next_prediction = 0
         self.last_chunk = None
 
     def predict_action_chunk(self, obs: Mapping[str, Any], noise: Tensor | None = None) -> dict[str, dict[str, np.ndarray]]:
@@ -100,15 +122,19 @@ class RavenPolicy:
     def select_action(self, obs: Mapping[str, Any]) -> dict[str, dict[str, np.ndarray]]:
         """The next action to execute: ``{arm: {"target_pos" (3,), "target_quat_wxyz" (4,), "gripper" (1,)}}``.
 
-        Predicts a new chunk whenever the queue of ``n_action_steps`` actions is empty. An observation that no
-        prediction will read (:meth:`needs_frames` was ``False``) may come without ``"rgb"`` frames.
+        Predicts a new chunk at the first call and every ``n_action_steps`` calls after it; the action is the
+        blending of the chunks that cover this step (the newest chunk's step with ``"none"``). An observation
+        that no prediction will read (:meth:`needs_frames` was ``False``) may come without ``"rgb"`` frames.
         """
         self._push(obs, needed=self.needs_frames())
-        if not self._actions:
+        if self._tick >= self._next_prediction:
             chunk = self._predict(None)
-            for k in range(self.n_action_steps):
-                self._actions.append({arm: {f: v[k] for f, v in fields.items()} for arm, fields in chunk.items()})
-        return self._actions.popleft()
+            self._blender.add(TimedChunk(chunk, start=self._tick, arrival=self._tick))
+            self._next_prediction = self._tick + self.n_action_steps
+        action = self._blender.action_at(self._tick)
+        assert action is not None  # the newest chunk covers its n_action_steps <= Ta steps
+        self._tick += 1
+        return action
 
     def observe(self, obs: Mapping[str, Any]) -> None:
         """Add one observation step to the history without predicting (asynchronous deployment:
@@ -123,12 +149,12 @@ class RavenPolicy:
     def needs_frames(self) -> bool:
         """Whether the observation of the next :meth:`select_action` call feeds a prediction.
 
-        A chunk is predicted from the last ``To`` observations when the action queue runs empty, so with
-        ``q`` queued actions the next observation is read iff ``q < To``. Otherwise it leaves the history before
-        the next prediction, and the caller may skip rendering its frames (closed-loop evaluation does:
-        ``To = 2`` of every ``n_action_steps = 8`` steps are rendered).
+        A chunk is predicted from the last ``To`` observations every ``n_action_steps`` steps, so with ``q``
+        steps left before the next prediction the next observation is read iff ``q < To``. Otherwise it leaves
+        the history before the next prediction, and the caller may skip rendering its frames (closed-loop
+        evaluation does: ``To = 2`` of every ``n_action_steps = 8`` steps are rendered; every step with 1).
         """
-        return len(self._actions) < (self._obs.maxlen or 1)
+        return self._next_prediction - self._tick < (self._obs.maxlen or 1)
 
     # -- internals ---------------------------------------------------------------------------------
     def preprocess(self, obs: Mapping[str, Any]) -> dict[str, Any]:
