@@ -54,6 +54,14 @@ def test_registry_lookup_and_errors():
         register_policy("other", Other, RavenModel, inference_fields=("x", "y"))
 
 
+def test_each_policy_names_its_own_loss():
+    """loss.png's axis is the registered policy's loss: the diffusion baselines' is not a flow-matching loss."""
+    for name in ("diffpo", "equidiffpo"):
+        assert "denoising" in get_policy(name).loss_name
+    assert get_policy("raven").loss_name == get_policy("raven-abs").loss_name == "flow-matching loss"
+    assert "L1" in get_policy("act").loss_name and "L2" in get_policy("bc").loss_name
+
+
 def test_config_sections_per_policy_round_trip():
     cfg = preset("cpu-small", policy="bc")
     data = cfg.to_dict()

@@ -277,9 +277,10 @@ def _seed_all(seed: int) -> None:
 class MetricsLog:
     """``metrics.csv`` (appended, one row per logged step) and ``loss.png`` (rewritten atomically)."""
 
-    def __init__(self, run_dir: Path) -> None:
+    def __init__(self, run_dir: Path, loss_name: str = "training loss") -> None:
         self.csv_path = run_dir / "metrics.csv"
         self.png_path = run_dir / "loss.png"
+        self.loss_name = loss_name  # the loss axis's label (the policy's registered ``loss_name``)
 
     def truncate_after(self, step: int) -> None:
         """Drop rows logged after ``step`` (a resumed run repeats them); a file written with other
@@ -335,7 +336,7 @@ class MetricsLog:
             ok = np.isfinite(val)
             ax.plot(steps[ok], val[ok], "o-", label="validation loss", ms=3)
         ax.set_xlabel("step")
-        ax.set_ylabel("flow-matching loss")
+        ax.set_ylabel(self.loss_name)
         if np.nanmin(np.concatenate([loss, val])) > 0:
             ax.set_yscale("log")
         ax.grid(alpha=0.3)
@@ -451,7 +452,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
         run_mode: ``"auto"`` (resume an unchanged run, refuse a changed dataset or config), ``"resume"``
             (resume even so) or ``"new"`` (a new run directory beside an existing one): :mod:`raven.run_identity`.
     """
-    from raven.policies import build_model, fit_statistics
+    from raven.policies import build_model, fit_statistics, get_policy
     from raven.run_identity import check_train_config, dataset_fingerprint, decide_run, load_newest_intact
     from raven.run_identity import mark_finished, write_run_record
     from raven.train_guard import NonFiniteGuard
@@ -535,7 +536,7 @@ def train(cfg: Config, *, train_set: Dataset | None = None, val_set: Dataset | N
     if info.distributed:
         net = nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
 
-    log = MetricsLog(run_dir) if info.is_main else None
+    log = MetricsLog(run_dir, get_policy(cfg.policy).loss_name) if info.is_main else None
     if info.is_main:
         run_dir.mkdir(parents=True, exist_ok=True)
         for stale in ckpt_root.glob(".step_*") if ckpt_root.is_dir() else []:  # left by a killed run

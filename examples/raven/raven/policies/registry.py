@@ -44,6 +44,7 @@ class PolicySpec:
         inference_fields: fields of its own section that only the closed loop or the sampler reads, so a
             checkpoint may be evaluated with other values (``eval.py --set <section>.<field>=...``; the shared
             ones are :data:`raven.checkpoint.INFERENCE_OVERRIDES`).
+        loss_name: what ``compute_loss`` returns as ``"loss"``, for plots (``loss.png``'s axis).
     """
 
     name: str
@@ -56,6 +57,7 @@ class PolicySpec:
     closed_loop_cls: type | None = None
     summary: str = ""
     inference_fields: tuple[str, ...] = ()
+    loss_name: str = "training loss"
 
     def build_model(self, config: "Config") -> Any:
         """The untrained network for ``config``."""
@@ -91,6 +93,7 @@ def register_policy(
     closed_loop_cls: type | None = None,
     summary: str = "",
     inference_fields: tuple[str, ...] = (),
+    loss_name: str = "training loss",
 ) -> PolicySpec:
     """Register a policy under ``name`` (lower case, digits and ``-``).
 
@@ -108,6 +111,7 @@ def register_policy(
         summary: one line describing the policy.
         inference_fields: fields of ``config_cls`` that may differ at inference from training (the weights do
             not depend on them).
+        loss_name: what its training loss is, for plots (``"flow-matching loss"``).
 
     Re-registering a name with the same classes is a no-op (a module imported twice); other clashes raise.
     """
@@ -133,6 +137,7 @@ def register_policy(
         closed_loop_cls=closed_loop_cls,
         summary=summary,
         inference_fields=tuple(inference_fields),
+        loss_name=str(loss_name),
     )
     old = _REGISTRY.get(name)
     if old is not None:

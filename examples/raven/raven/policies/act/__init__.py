@@ -18,4 +18,5 @@ SPEC = register_policy(
     closed_loop_cls=ACTPolicy,
     summary="ACT: transformer encoder-decoder with a CVAE over the action chunk, temporal ensembling",
     inference_fields=("temporal_agg", "temporal_agg_k"),
+    loss_name="L1 + KL loss",
 )

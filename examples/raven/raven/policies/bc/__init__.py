@@ -15,4 +15,5 @@ SPEC = register_policy(
     BCModel,
     presets={"cpu-small": cpu_small, "paper": paper},
     summary="plain behaviour cloning: a CNN per camera, an MLP regressing absolute targets (L2)",
+    loss_name="L2 loss (standardised targets)",
 )

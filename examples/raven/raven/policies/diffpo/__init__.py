@@ -23,4 +23,5 @@ SPEC = register_policy(
     fit_statistics=lambda model, dataset, **kw: fit_diffpo_normalizer(model, dataset),
     summary="Diffusion Policy: ResNet features, 1D U-Net denoising absolute actions (DDPM)",
     inference_fields=("num_inference_steps",),
+    loss_name="denoising loss (noise MSE)",
 )

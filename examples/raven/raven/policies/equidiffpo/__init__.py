@@ -19,4 +19,5 @@ SPEC = register_policy(
     presets={"cpu-small": cpu_small, "paper": paper},
     summary="EquiDiffPo: C8-equivariant image encoder and 1D U-Net (escnn), DDPM over absolute or relative actions",
     inference_fields=("num_inference_steps",),
+    loss_name="denoising loss (noise MSE)",
 )

@@ -15,4 +15,5 @@ SPEC = register_policy(
     sections=("model", "flow", "data", "train"),
     fit_statistics=fit_normalizer,
     summary="RAVEN: SE(3)-equivariant geometric tokens, relative actions, flow matching",
+    loss_name="flow-matching loss",
 )

@@ -17,4 +17,5 @@ SPEC = register_policy(
     sections=("model", "flow", "data", "train", "raven_abs"),
     presets={"cpu-small": cpu_small, "paper": paper},
     summary="RAVEN-abs: RAVEN's encoder, an equivariant U-Net decoder of absolute targets (flow matching)",
+    loss_name="flow-matching loss",
 )
