@@ -26,16 +26,6 @@ from test_model_equivariance import move_world, random_obs, tiny_config
 rotate_matrices = GroupAction(lambda g, R: g.rotation @ R, "rotate_matrices")
 
 
-def _rotate_noise(g, noise):
-    """The action on the flow noise ``(B, A, Ta, 10)``: the centred position and both 6D columns rotate."""
-    R = g.rotation.to(noise.dtype)
-    parts = [noise[..., k:k + 3] @ R.transpose(-1, -2) for k in (0, 3, 6)]
-    return torch.cat(parts + [noise[..., 9:]], -1)
-
-
-rotate_noise = GroupAction(_rotate_noise, "rotate_noise")
-
-
 def abs_config(num_arms: int = 1):
     cfg = tiny_config(num_arms)
     cfg.policy = "raven-abs"
@@ -104,7 +94,8 @@ def test_absolute_targets_are_equivariant(g, seed, num_arms):
     obs = random_obs(cfg, batch=2, seed=seed)
     noise = torch.randn(model.noise_shape(2), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     actions = [(transform_points, rotate_matrices, invariant)] * num_arms
-    assert_equivariant(absolute(model, noise), (obs, noise), (move_world, rotate_noise), actions, g=g)
+    # the noise is in the end effectors' frames: the same numbers in every world frame
+    assert_equivariant(absolute(model, noise), (obs, noise), (move_world, invariant), actions, g=g)
 
 
 @settings(max_examples=4, deadline=None)
@@ -116,7 +107,25 @@ def test_absolute_targets_are_equivariant_in_float32(g, seed):
     noise = torch.randn(model.noise_shape(1), generator=torch.Generator().manual_seed(seed), dtype=torch.float64)
     actions = [(transform_points, rotate_matrices, invariant)]
     # float32 network on float64 inputs: positions up to ~10 m, so a millimetre-level tolerance
-    assert_equivariant(absolute(model, noise), (obs, noise), (move_world, rotate_noise), actions, g=g, atol=2e-3, rtol=2e-3)
+    assert_equivariant(absolute(model, noise), (obs, noise), (move_world, invariant), actions, g=g, atol=2e-3, rtol=2e-3)
+
+
+@settings(max_examples=6, deadline=None)
+@given(g=g_elements, seed=st.integers(0, 2**16))
+def test_seeded_samples_are_equivariant(g, seed):
+    """Without fixed noise: the same generator seed gives the same sample moved by g (the noise is drawn in the
+    end effector's frame), so a seeded rollout in a moved world frame repeats the nominal one."""
+    cfg = abs_config(2)
+    model = make_model(cfg, seed % 5)
+    obs = random_obs(cfg, batch=2, seed=seed)
+
+    def seeded(o):
+        out = model.predict_absolute(o, generator=torch.Generator().manual_seed(seed))
+        return [(out[r]["target_pos"], quat_wxyz_to_matrix(out[r]["target_quat_wxyz"]), out[r]["gripper"]) for r in model.robots]
+
+    assert_equivariant(seeded, obs, move_world, [(transform_points, rotate_matrices, invariant)] * 2, g=g)
+    with pytest.raises(ValueError, match=r"noise: expected shape \(2, 2, 6, 10\)"):
+        model.predict_absolute(obs, noise=torch.zeros(2, 2, 6, 9, dtype=torch.float64))
 
 
 @settings(max_examples=10, deadline=None)

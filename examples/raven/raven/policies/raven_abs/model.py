@@ -14,6 +14,10 @@
 Under a global ``g = (R, t)``: the pooled scalars are unchanged, the vectors and ``p - o`` rotate by ``R``, ``o``
 moves as a point, so (with the noise rotated by ``R``, which leaves its isotropic distribution unchanged) the
 sampled positions move as points and the rotations are left-multiplied by ``R``: the targets are equivariant.
+The start noise is drawn (or given) in each arm's current end-effector frame and rotated into the world by
+the end effector's rotation (:meth:`RavenAbsModel.noise_to_world`): the same numbers then give the same
+sample moved by ``g`` in any world frame, so a seeded rollout is equivariant episode for episode, not only in
+distribution. Training is unchanged (the isotropic noise has the same distribution in every frame).
 The scales (a scalar for all positions, min-max for the gripper) do not break it; a per-axis normalization of
 world-frame positions would.
 """
@@ -27,7 +31,7 @@ import torch
 from torch import Tensor, nn
 
 from geotok import FeatureType
-from geotok.groups import matrix_to_quat_wxyz, rot6d_to_matrix
+from geotok.groups import matrix_to_quat_wxyz, quat_wxyz_to_matrix, rot6d_to_matrix
 from geotok.nn import GlobalPool
 from geotok.nn.embedding import SinusoidalTimeEmbedding
 
@@ -171,14 +175,27 @@ class RavenAbsModel(PolicyModel):
         rms = float(np.sqrt(np.concatenate(sq).mean()))
         self.position_scale.fill_(1.0 / max(rms, 1e-3))
 
+    def noise_to_world(self, noise: Tensor, obs: Mapping[str, Any]) -> Tensor:
+        """Start noise ``(B, A, Ta, 10)`` in each arm's current end-effector frame -> the world frame: the
+        position part and both 6D columns rotated by the end effector's rotation at the last history step."""
+        shape = self.noise_shape(noise.shape[0])
+        if tuple(noise.shape) != shape:
+            raise ValueError(f"noise: expected shape {shape}, got {tuple(noise.shape)}")
+        quats = torch.stack([obs["robots"][r]["eef_quat_wxyz"][:, -1] for r in self.robots], 1)  # (B, A, 4)
+        R = quat_wxyz_to_matrix(quats.to(device=noise.device, dtype=noise.dtype))[:, :, None]  # (B, A, 1, 3, 3)
+        parts = [(R @ noise[..., k:k + 3, None])[..., 0] for k in (0, 3, 6)]
+        return torch.cat([*parts, noise[..., 9:]], -1)
+
     @torch.no_grad()  # not inference_mode: torch.compile cannot trace input views under it
     def sample(self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None) -> Tensor:
-        """World-frame targets ``(B, A, Ta, 10)`` (position, unprojected 6D rotation, gripper)."""
+        """World-frame targets ``(B, A, Ta, 10)`` (position, unprojected 6D rotation, gripper); ``noise`` (or the
+        drawn one) is in the end effectors' frames (:meth:`noise_to_world`)."""
         scalars, vectors, offset = self.condition(obs)
-        if noise is not None:
-            noise = noise.to(device=offset.device, dtype=self.dtype)
-        y = self.flow.sample(lambda x, t: self.velocity(x, t, scalars, vectors), self.noise_shape(offset.shape[0]),
-                             noise=noise, dtype=self.dtype, device=offset.device, generator=generator)
+        if noise is None:
+            noise = self.flow.draw_noise(self.noise_shape(offset.shape[0]), generator=generator, dtype=self.dtype,
+                                         device=offset.device)
+        noise = self.noise_to_world(noise.to(device=offset.device, dtype=self.dtype), obs)
+        y = self.flow.sample(lambda x, t: self.velocity(x, t, scalars, vectors), noise=noise)
         return self.unnormalize(y, offset)
 
     @torch.no_grad()  # not inference_mode: torch.compile cannot trace input views under it
@@ -186,7 +203,7 @@ class RavenAbsModel(PolicyModel):
         self, obs: Mapping[str, Any], noise: Tensor | None = None, generator: torch.Generator | None = None
     ) -> dict[str, dict[str, Tensor]]:
         """``{arm: {"target_pos" (B, Ta, 3), "target_quat_wxyz" (B, Ta, 4), "gripper" (B, Ta, 1)}}``; ``noise`` is a
-        fixed ``x0`` of :meth:`noise_shape` (its position and rotation parts rotate with the world)."""
+        fixed ``x0`` of :meth:`noise_shape` in the end effectors' frames (the same in every world frame)."""
         x = self.sample(obs, noise, generator)
         out = {}
         for a, r in enumerate(self.robots):
