@@ -1,7 +1,7 @@
 """SO(3)/SE(3) utilities and group representations.
 
 * :mod:`geotok.groups.so3`: pure functions on rotation tensors (conversions, exp/log, geodesic
-  angle, projection onto SO(3), Haar-random rotations, slerp).
+  angle, projection onto SO(3), Haar-random rotations, slerp, the chordal mean).
 * :mod:`geotok.groups.se3`: :class:`SE3`, batched rigid transforms.
 * :mod:`geotok.groups.reps`: group representations (scalars, vectors, points, Wigner-D, SO(2)).
 * :mod:`geotok.groups.validation`: argument checks shared by geotok's modules.
@@ -21,6 +21,7 @@ from geotok.groups.reps import (
 )
 from geotok.groups.se3 import SE3
 from geotok.groups.so3 import (
+    chordal_mean,
     euler_to_matrix,
     geodesic_angle,
     matrix_to_euler,
@@ -59,6 +60,7 @@ __all__ = [
     "SO2Rep",
     "DirectSumRep",
     "wigner_d",
+    "chordal_mean",
     "euler_to_matrix",
     "geodesic_angle",
     "matrix_to_euler",

@@ -1,4 +1,4 @@
-"""Pure functions on rotations: conversions, exp/log, geodesic angle, projection, sampling, slerp.
+"""Pure functions on rotations: conversions, exp/log, geodesic angle, projection, sampling, slerp, means.
 
 Conventions (see :doc:`/conventions`):
 
@@ -30,6 +30,7 @@ from torch import Tensor
 
 from geotok.groups.validation import (
     check_finite,
+    check_rotation_matrix,
     check_shape,
     check_tensor,
     check_unit_quaternion,
@@ -37,6 +38,7 @@ from geotok.groups.validation import (
 )
 
 __all__ = [
+    "chordal_mean",
     "quat_wxyz_to_matrix",
     "matrix_to_quat_wxyz",
     "quat_xyzw_to_matrix",
@@ -807,3 +809,40 @@ def slerp(R0: Tensor, R1: Tensor, t: Tensor | float) -> Tensor:
     rel = so3_log(R0.transpose(-1, -2) @ R1)
     t = torch.as_tensor(t, dtype=rel.dtype, device=rel.device)
     return R0 @ so3_exp(t.unsqueeze(-1) * rel)
+
+
+def chordal_mean(R: Tensor, weights: Tensor | None = None) -> Tensor:
+    """The weighted chordal L2 mean of rotations: the rotation closest in Frobenius norm to ``sum_i w_i R_i``.
+
+    ``project_to_so3(sum_i w_i R_i / sum_i w_i)`` (Hartley et al., "Rotation averaging", 2013): one batched SVD
+    instead of a sequence of slerps. It is bi-invariant, ``mean(A R_i B) = A mean(R_i) B``, so a mean of
+    world-frame orientations moves with the world. For rotations within a few degrees of each other it agrees
+    with the geodesic (Karcher) mean to third order in their spread; for two rotations with equal weights it is
+    their geodesic midpoint. It is not unique when the weighted sum is rank-deficient (e.g. two rotations ``pi``
+    apart with equal weights).
+
+    Args:
+        R: rotation matrices ``(..., N, 3, 3)``: ``N`` rotations per mean.
+        weights: non-negative weights ``(..., N)`` (broadcast over the batch; default: equal), with a positive
+            sum per mean; normalised here.
+
+    Returns:
+        Rotation matrices ``(..., 3, 3)``.
+    """
+    check_rotation_matrix(R, "R")
+    if R.dim() < 3 or R.shape[-3] == 0:
+        raise ValueError(f"R: expected (..., N, 3, 3) with N >= 1 rotations per mean, got shape {tuple(R.shape)}")
+    if weights is None:
+        return project_to_so3(R.mean(dim=-3))
+    check_tensor(weights, "weights")
+    check_finite(weights, "weights")
+    if weights.shape[-1:] != R.shape[-3:-2]:
+        raise ValueError(f"weights: expected (..., N) with N = {R.shape[-3]} (one weight per rotation), got shape "
+                         f"{tuple(weights.shape)}")
+    if bool((weights < 0).any()):
+        raise ValueError("weights: expected non-negative weights")
+    total = weights.sum(dim=-1, keepdim=True)
+    if bool((total <= 0).any()):
+        raise ValueError("weights: expected a positive sum for every mean")
+    w = (weights / total).to(R.dtype)
+    return project_to_so3((w[..., None, None] * R).sum(dim=-3))

@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 
 from geotok.groups import so3
 from geotok.groups.validation import det3
+from geotok.testing import GroupAction, assert_equivariant, invariant
 from geotok.testing import strategies as gst
 
 F64 = torch.float64
@@ -433,6 +434,58 @@ def test_slerp_between_nearly_antipodal_rotations(delta, dtype):
     assert float((a1 - (1 - t) * total).abs().max()) < tol
     Rt.sum().backward()
     assert torch.isfinite(R0d.grad).all()
+
+
+rotate_frames = GroupAction(lambda g, R: g.rotation @ R, "rotate_frames")  # orientations in a moved world frame
+
+
+@given(gst.se3_elements(dtype=F64), gst.rotations(batch_shape=(2, 5)),
+       st.lists(st.floats(0.0, 10.0), min_size=5, max_size=5).filter(lambda w: sum(w) > 1e-3),
+       gst.rotations(batch_shape=()))
+def test_chordal_mean_moves_with_the_world(g, R, w, B):
+    """Bi-invariant: mean(A R_i) = A mean(R_i) (the geotok.testing check, g near identity, near pi, ...) and
+    mean(R_i B) = mean(R_i) B; the closest rotation to the weighted sum (no nearby rotation is closer)."""
+    weights = torch.tensor(w, dtype=F64)
+    assert_equivariant(lambda R: so3.chordal_mean(R, weights), (R,), rotate_frames, rotate_frames, g=g)
+    M = so3.chordal_mean(R, weights)
+    assert M.shape == (2, 3, 3)
+    assert_rotation(M)
+    torch.testing.assert_close(so3.chordal_mean(R @ B, weights), M @ B, atol=1e-10, rtol=0)
+    target = ((weights / weights.sum())[:, None, None] * R).sum(-3)
+    Q = M[:, None] @ so3.so3_exp(0.05 * torch.randn(2, 16, 3, generator=torch.Generator().manual_seed(0), dtype=F64))
+    assert torch.all((target - M).square().sum((-1, -2))[:, None] <= (target[:, None] - Q).square().sum((-1, -2)) + 1e-12)
+
+
+@given(gst.rotations(batch_shape=(8,)), rotvecs(batch_shape=(8,), max_angle=math.pi - 1e-3))
+def test_chordal_mean_of_two_is_the_geodesic_midpoint(R0, w):
+    R1 = R0 @ so3.so3_exp(w)
+    mid = so3.chordal_mean(torch.stack([R0, R1], -3))
+    torch.testing.assert_close(mid, so3.slerp(R0, R1, 0.5), atol=1e-9, rtol=0)
+    # unequal weights about one axis: the angle atan2(w1 sin t, w0 + w1 cos t) along the geodesic
+    angle = torch.linalg.vector_norm(w, dim=-1)
+    mean = so3.chordal_mean(torch.stack([R0, R1], -3), torch.tensor([0.7, 0.3], dtype=F64))
+    expected = torch.atan2(0.3 * torch.sin(angle), 0.7 + 0.3 * torch.cos(angle))
+    torch.testing.assert_close(so3.geodesic_angle(R0, mean), expected, atol=1e-9, rtol=0)
+
+
+def test_chordal_mean_weights_gradients_and_errors():
+    R = so3.random_rotation((4,), generator=torch.Generator().manual_seed(3), dtype=F64)
+    torch.testing.assert_close(so3.chordal_mean(R, torch.tensor([0.0, 2.0, 0.0, 0.0], dtype=F64)), R[1], atol=1e-12, rtol=0)
+    same = R[:1].expand(4, 3, 3).clone().requires_grad_(True)  # equal rotations: repeated singular values
+    out = so3.chordal_mean(same)
+    torch.testing.assert_close(out, R[0], atol=1e-12, rtol=0)
+    out.sum().backward()
+    assert torch.isfinite(same.grad).all()
+    with pytest.raises(ValueError, match="weights: expected non-negative"):
+        so3.chordal_mean(R, torch.tensor([1.0, -1.0, 1.0, 1.0], dtype=F64))
+    with pytest.raises(ValueError, match="weights: expected a positive sum"):
+        so3.chordal_mean(R, torch.zeros(4, dtype=F64))
+    with pytest.raises(ValueError, match=r"weights: expected \(\.\.\., N\) with N = 4"):
+        so3.chordal_mean(R, torch.ones(3, dtype=F64))
+    with pytest.raises(ValueError, match="N >= 1"):
+        so3.chordal_mean(R[:0])
+    with pytest.raises(ValueError, match="R: expected rotation matrices"):
+        so3.chordal_mean(2 * R)
 
 
 # ------------------------------------------------------------------------------------------------

@@ -164,7 +164,9 @@ def test_crossfade_and_ensembling_soften_the_boundary_jumps():
 def test_ensemble_weights_follow_act():
     a = {"robot0": {"target_pos": np.zeros((4, 3)), "target_quat_wxyz": np.tile([1.0, 0, 0, 0], (4, 1)),
                     "gripper": -np.ones((4, 1))}}
-    b = {"robot0": {"target_pos": np.ones((4, 3)), "target_quat_wxyz": np.tile([0.0, 0, 0, 1], (4, 1)),
+    theta = 0.8  # b's rotation: 0.8 rad about z
+    b = {"robot0": {"target_pos": np.ones((4, 3)),
+                    "target_quat_wxyz": np.tile([math.cos(theta / 2), 0, 0, math.sin(theta / 2)], (4, 1)),
                     "gripper": np.ones((4, 1))}}
     blender = ChunkBlender("ensemble", ensemble_decay=0.5)
     blender.add(TimedChunk(a, start=0, arrival=0))
@@ -173,9 +175,9 @@ def test_ensemble_weights_follow_act():
     out = blender.action_at(3)["robot0"]
     np.testing.assert_allclose(out["target_pos"], w_new * np.ones(3), atol=1e-12)
     np.testing.assert_allclose(out["gripper"], [2 * w_new - 1], atol=1e-12)
-    # the rotation: the slerp from identity towards pi about z, a fraction w_new of the way
-    np.testing.assert_allclose(out["target_quat_wxyz"], [math.cos(w_new * math.pi / 2), 0, 0,
-                                                         math.sin(w_new * math.pi / 2)], atol=1e-9)
+    # the rotation: the chordal mean about z, at the angle atan2(w_new sin theta, w_old + w_new cos theta)
+    phi = math.atan2(w_new * math.sin(theta), (1 - w_new) + w_new * math.cos(theta))
+    np.testing.assert_allclose(out["target_quat_wxyz"], [math.cos(phi / 2), 0, 0, math.sin(phi / 2)], atol=1e-9)
     assert blender.action_at(1)["robot0"]["gripper"][0] == -1.0  # before b arrived
     assert blender.action_at(5)["robot0"]["gripper"][0] == 1.0  # a ended
     assert blender.action_at(6) is None

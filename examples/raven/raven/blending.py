@@ -10,8 +10,8 @@ arm gets from then on (``mode``):
     are dropped). The targets can jump at the switch: two predictions of the same future differ.
 ``"ensemble"``
     ACT's temporal ensembling (Zhao et al. 2023): every chunk that covers the tick contributes, weighted
-    ``exp(-decay * i)`` with ``i = 0`` for the oldest (ACT's ``k = 0.01``), averaged on SE(3) (positions and
-    grippers linearly, rotations by successive slerps with the running weights).
+    ``exp(-decay * i)`` with ``i = 0`` for the oldest (ACT's ``k = 0.01``), averaged on SE(3) (:func:`mean_action`:
+    positions and grippers linearly, rotations by their chordal mean, one SVD per arm and tick).
 ``"crossfade"``
     the new chunk's weight ramps linearly from ``1 / (L + 1)`` at its arrival to 1 after ``L`` ticks, ``L`` the
     overlap with the previous plan (at most ``crossfade_steps`` when set), blended with the previous plan by slerp.
@@ -28,7 +28,7 @@ from typing import Any, Mapping
 
 import numpy as np
 
-__all__ = ["BLENDINGS", "ChunkBlender", "TimedChunk", "blend_actions", "chunk_length"]
+__all__ = ["BLENDINGS", "ChunkBlender", "TimedChunk", "blend_actions", "chunk_length", "mean_action"]
 
 BLENDINGS = ("none", "ensemble", "crossfade")
 FIELDS = ("target_pos", "target_quat_wxyz", "gripper")
@@ -80,6 +80,34 @@ def blend_actions(a: Action, b: Action, weight: float) -> Action:
         pos, quat = pa.interpolate(pb, float(weight)).to_pos_quat_wxyz()
         grip = (1.0 - weight) * a[arm]["gripper"] + weight * b[arm]["gripper"]
         out[arm] = {"target_pos": pos.numpy(), "target_quat_wxyz": quat.numpy(), "gripper": grip}
+    return out
+
+
+def mean_action(actions: list[Action], weights: Any) -> Action:
+    """The weighted mean of actions on SE(3): positions and grippers linearly, rotations by their chordal mean
+    (:func:`geotok.groups.chordal_mean`, bi-invariant, so the mean moves with the world).
+
+    Args:
+        actions: ``K >= 1`` actions of the same arms.
+        weights: ``K`` non-negative weights with a positive sum (normalised here).
+    """
+    w = np.asarray(weights, dtype=np.float64)
+    if not actions or w.shape != (len(actions),):
+        raise ValueError(f"weights: expected one weight per action ({len(actions)}), got shape {w.shape}")
+    if len(actions) == 1:
+        return actions[0]
+    import torch  # here, so that the robot.yaml schema (which names the blendings) imports without torch
+
+    from geotok.groups import chordal_mean, matrix_to_quat_wxyz, quat_wxyz_to_matrix
+
+    w = w / w.sum()
+    out: Action = {}
+    for arm in actions[0]:
+        quats = torch.as_tensor(np.stack([a[arm]["target_quat_wxyz"] for a in actions]), dtype=torch.float64)
+        rotation = chordal_mean(quat_wxyz_to_matrix(quats, validate=False), torch.as_tensor(w))
+        out[arm] = {"target_pos": sum(wi * a[arm]["target_pos"] for wi, a in zip(w, actions)),
+                    "target_quat_wxyz": matrix_to_quat_wxyz(rotation).numpy(),
+                    "gripper": sum(wi * a[arm]["gripper"] for wi, a in zip(w, actions))}
     return out
 
 
@@ -172,14 +200,9 @@ class ChunkBlender:
             return None
         if self.mode == "none":
             return self.chunks[live[-1]].at(tick)
-        if self.mode == "ensemble":
-            total, out = 0.0, None
-            for rank, i in enumerate(live):  # oldest first
-                w = math.exp(-self.ensemble_decay * rank)
-                total += w
-                a = self.chunks[i].at(tick)
-                out = a if out is None else blend_actions(out, a, w / total)
-            return out
+        if self.mode == "ensemble":  # oldest first: weights exp(-k i)
+            weights = np.exp(-self.ensemble_decay * np.arange(len(live)))
+            return mean_action([self.chunks[i].at(tick) for i in live], weights)
         # crossfade: start from the newest chunk at full weight, fold the newer ones in with their ramps
         j = live[-1]
         while j > 0 and self._weight(j, tick) < 1.0 and self.chunks[j - 1].covers(tick):
