@@ -85,7 +85,7 @@ def blend_actions(a: Action, b: Action, weight: float) -> Action:
 
 def mean_action(actions: list[Action], weights: Any) -> Action:
     """The weighted mean of actions on SE(3): positions and grippers linearly, rotations by their chordal mean
-    (:func:`geotok.groups.chordal_mean`, bi-invariant, so the mean moves with the world).
+    (:func:`geotok.groups.so3.chordal_mean`, bi-invariant, so the mean moves with the world).
 
     Args:
         actions: ``K >= 1`` actions of the same arms.
