@@ -13,3 +13,13 @@ python examples/raven/experiment.py --tasks Stack --demos 50 --viewpoint-demos 5
 python examples/raven/eval.py --checkpoint runs/stack-viewpoint-45min/runs/raven-Stack-viewpoint-50demos --task Stack \
   --episodes 50 --seed 100000 --workers 1 --videos 0 --max-steps benchmark --viewpoint \
   --out runs/stack-viewpoint-45min/runs/raven-Stack-viewpoint-50demos/eval-Stack-viewpoint-400steps
+# 2026-12-18 afternoon: the same checkpoint with the closed loop re-planning and ensembling the overlapping chunks
+# (model.chunk_blending=ensemble, ACT's k = 0.01): a chunk every 2 steps (commit 0426d37, when the ensemble averaged
+# rotations by successive slerps) and every step (commit bdcdc47, their chordal mean), one worker each, beside a
+# training on the other core.
+for n in 2 1; do
+  python examples/raven/eval.py --checkpoint runs/stack-viewpoint-45min/runs/raven-Stack-viewpoint-50demos --task Stack \
+    --episodes 50 --seed 100000 --workers 1 --videos 1 --viewpoint \
+    --set model.chunk_blending=ensemble --set model.n_action_steps=$n \
+    --out runs/stack-viewpoint-45min/runs/raven-Stack-viewpoint-50demos/eval-Stack-viewpoint-ensemble-n$n
+done
