@@ -28,3 +28,17 @@ python examples/raven/eval.py --checkpoint runs/comparison-stack/runs/act-Stack-
 python examples/raven/eval.py --checkpoint runs/comparison-stack/runs/raven-abs-Stack-viewpoint-50demos --task Stack \
   --episodes 50 --workers 2 --seed 100000 --videos 1 --viewpoint \
   --out runs/comparison-stack/runs/raven-abs-Stack-viewpoint-50demos/eval-Stack-viewpoint
+# 2026-12-18 afternoon (one thread each, beside RAVEN's trainings of stack-ensembling): EquiDiffPo's viewpoint cell,
+# resumed from its step-500 checkpoint with the seconds it had recorded (commit 8760f50; 2801 steps in 45.3 min):
+python examples/raven/experiment.py --tasks Stack --demos 50 --viewpoint-demos 50 --viewpoint-tasks Stack \
+  --policies equidiffpo --conditions viewpoint --train-minutes 45 --batch-size 32 \
+  --eval-episodes 50 --workers 1 --jobs 1 --videos 1 --out runs/comparison-stack
+# and RAVEN-abs's nominal checkpoint evaluated again after its start noise moved into the end effector's frame
+# (commit bdcdc47; the evaluations with the noise drawn in the world frame are kept as eval-*-world-noise.json):
+python examples/raven/eval.py --checkpoint runs/comparison-stack/runs/raven-abs-Stack-50demos --task Stack \
+  --episodes 50 --workers 1 --seed 100000 --videos 1 --out runs/comparison-stack/runs/raven-abs-Stack-50demos/eval-Stack-nominal
+python examples/raven/eval.py --checkpoint runs/comparison-stack/runs/raven-abs-Stack-50demos --task Stack \
+  --episodes 50 --workers 1 --seed 100000 --videos 0 --world-frame \
+  --out runs/comparison-stack/runs/raven-abs-Stack-50demos/eval-Stack-world-frame
+# results.json rewritten from every finished step of the directory (Experiment.train on finished runs and
+# Experiment.evaluate on finished evaluations, then Experiment.write: no training).
