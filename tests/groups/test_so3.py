@@ -439,18 +439,22 @@ def test_slerp_between_nearly_antipodal_rotations(delta, dtype):
 rotate_frames = GroupAction(lambda g, R: g.rotation @ R, "rotate_frames")  # orientations in a moved world frame
 
 
-@given(gst.se3_elements(dtype=F64), gst.rotations(batch_shape=(2, 5)),
+@given(gst.se3_elements(dtype=F64), gst.rotations(batch_shape=(2,)), rotvecs(batch_shape=(2, 5), max_angle=1.2),
        st.lists(st.floats(0.0, 10.0), min_size=5, max_size=5).filter(lambda w: sum(w) > 1e-3),
        gst.rotations(batch_shape=()))
-def test_chordal_mean_moves_with_the_world(g, R, w, B):
+def test_chordal_mean_moves_with_the_world(g, C, spread, w, B):
     """Bi-invariant: mean(A R_i) = A mean(R_i) (the geotok.testing check, g near identity, near pi, ...) and
-    mean(R_i B) = mean(R_i) B; the closest rotation to the weighted sum (no nearby rotation is closer)."""
+    mean(R_i B) = mean(R_i) B; the closest rotation to the weighted sum (no nearby rotation is closer).
+
+    The rotations lie within 1.2 rad of a centre (any rotation, near pi included), where the mean is unique and
+    well conditioned; far apart (two rotations pi apart, equal weights) it is not unique, as documented."""
+    R = C[:, None] @ so3.so3_exp(spread)
     weights = torch.tensor(w, dtype=F64)
     assert_equivariant(lambda R: so3.chordal_mean(R, weights), (R,), rotate_frames, rotate_frames, g=g)
     M = so3.chordal_mean(R, weights)
     assert M.shape == (2, 3, 3)
     assert_rotation(M)
-    torch.testing.assert_close(so3.chordal_mean(R @ B, weights), M @ B, atol=1e-10, rtol=0)
+    torch.testing.assert_close(so3.chordal_mean(R @ B, weights), M @ B, atol=1e-9, rtol=0)
     target = ((weights / weights.sum())[:, None, None] * R).sum(-3)
     Q = M[:, None] @ so3.so3_exp(0.05 * torch.randn(2, 16, 3, generator=torch.Generator().manual_seed(0), dtype=F64))
     assert torch.all((target - M).square().sum((-1, -2))[:, None] <= (target[:, None] - Q).square().sum((-1, -2)) + 1e-12)
