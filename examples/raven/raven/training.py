@@ -375,7 +375,12 @@ def _logged_seconds(run_dir: Path, step: int) -> float:
 
 def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
     """Train and validation :class:`raven.data.SequenceDataset` (a seeded split of the episodes;
-    random crops for training, centre crops for validation)."""
+    random crops for training, centre crops for validation).
+
+    The episodes are taken in :meth:`raven.data.EpisodeDataset.canonical_order` (by episode key), so
+    ``data.max_episodes`` (the first N), the split and the sample order follow the demonstrations, not the order
+    in which parallel collection workers wrote them.
+    """
     from raven.data import SequenceDataset
 
     kwargs: dict[str, Any] = dict(
@@ -385,9 +390,13 @@ def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
         resize=cfg.data.resize or None,
         cache_frames=cfg.data.cache_frames,
     )
-    full = SequenceDataset(cfg.data.dataset, train=True, **kwargs)
-    if cfg.data.max_episodes and cfg.data.max_episodes < full.num_episodes:
-        full = SequenceDataset(full.episodes_dataset, train=True, episodes=list(range(cfg.data.max_episodes)), **kwargs)
+    from raven.data import EpisodeDataset
+
+    episodes = EpisodeDataset(cfg.data.dataset)
+    order = episodes.canonical_order()  # by episode key: independent of the order parallel writers finished
+    if cfg.data.max_episodes:
+        order = order[: cfg.data.max_episodes]
+    full = SequenceDataset(episodes, train=True, episodes=order, **kwargs)
     if cfg.data.val_fraction <= 0 or full.num_episodes < 2:
         return full, None
     return full.split(cfg.data.val_fraction, seed=cfg.train.seed)

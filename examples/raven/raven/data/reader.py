@@ -11,6 +11,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import warnings
 from pathlib import Path
 from typing import Any, Iterator, Sequence
@@ -255,6 +256,7 @@ class EpisodeDataset:
         self._files = [rel for _, rel in files]
         self._indices = [i for i, _ in files]
         self._lengths: list[int | None] = [known[rel]["num_steps"] if rel in known else None for rel in self._files]
+        self._keys: list[str | None | bool] = [known[rel].get("key") if rel in known else False for rel in self._files]
         self._handles: dict[int, Any] = {}
         self._rgb: dict[tuple[int, str], Any] = {}  # cached h5py Datasets (a group lookup costs as much as a read)
         self._pid = os.getpid()
@@ -409,6 +411,36 @@ class EpisodeDataset:
         if self._lengths[i] is None:
             self.file(i)
         return int(self._lengths[i])  # type: ignore[arg-type]
+
+    @property
+    def episode_keys(self) -> list[str | None]:
+        """The :data:`~raven.data.layout.EPISODE_KEY` of each episode (``"seed:12"``), ``None`` where it has none.
+
+        Read from ``meta.json``'s index, or from the episode file where the index does not list it.
+        """
+        for i, key in enumerate(self._keys):
+            if key is False:
+                self._keys[i] = self.episode_metadata(i).get(EPISODE_KEY)
+        return [k if isinstance(k, str) else None for k in self._keys]
+
+    def canonical_order(self) -> list[int]:
+        """The episode positions sorted by episode key, in natural order (``seed:2`` before ``seed:10``), then
+        the episodes without a key by index.
+
+        Parallel writers number episodes in the order they finish (:mod:`raven.sim.collect`), so the on-disk
+        index of the episode of a given seed changes from one collection to the next. Training takes its
+        episodes, its "first N" and its train/validation split in this order, which depends only on what the
+        dataset holds: the same demonstrations give the same run.
+        """
+        keys = self.episode_keys
+
+        def rank(i: int) -> tuple[Any, ...]:
+            key = keys[i]
+            if key is None:
+                return (1, (), i)
+            return (0, tuple(int(p) if p.isdigit() else p for p in re.split(r"(\d+)", key)), i)
+
+        return sorted(range(len(self)), key=rank)
 
     @property
     def episode_lengths(self) -> np.ndarray:
