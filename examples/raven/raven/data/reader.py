@@ -214,6 +214,10 @@ def episode_summary(f: Any) -> dict[str, Any]:
 # --------------------------------------------------------------------------------------
 
 
+#: the key of an episode ``meta.json`` does not list, until it is read from the episode file
+_NOT_INDEXED = object()
+
+
 class EpisodeDataset:
     """Read access to a dataset directory; HDF5 files are opened lazily, once per process.
 
@@ -256,7 +260,7 @@ class EpisodeDataset:
         self._files = [rel for _, rel in files]
         self._indices = [i for i, _ in files]
         self._lengths: list[int | None] = [known[rel]["num_steps"] if rel in known else None for rel in self._files]
-        self._keys: list[str | None | bool] = [known[rel].get("key") if rel in known else False for rel in self._files]
+        self._keys: list[Any] = [known[rel].get("key") if rel in known else _NOT_INDEXED for rel in self._files]
         self._handles: dict[int, Any] = {}
         self._rgb: dict[tuple[int, str], Any] = {}  # cached h5py Datasets (a group lookup costs as much as a read)
         self._pid = os.getpid()
@@ -419,7 +423,7 @@ class EpisodeDataset:
         Read from ``meta.json``'s index, or from the episode file where the index does not list it.
         """
         for i, key in enumerate(self._keys):
-            if key is False:
+            if key is _NOT_INDEXED:
                 self._keys[i] = self.episode_metadata(i).get(EPISODE_KEY)
         return [k if isinstance(k, str) else None for k in self._keys]
 
