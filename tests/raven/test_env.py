@@ -232,7 +232,7 @@ def test_sim_state_round_trip(lift_fast):
     np.testing.assert_allclose(obs1["robots"]["robot0"]["eef_pos"], obs0["robots"]["robot0"]["eef_pos"], atol=1e-9)
 
 
-def test_corrupted_frame_is_rerendered(lift):
+def test_corrupted_frame_is_rerendered(lift, monkeypatch):
     lift.reset(seed=0)
     real = lift._render_opengl
     noise = np.random.default_rng(1).integers(0, 256, size=(H, W, 3), dtype=np.uint8)
@@ -242,6 +242,11 @@ def test_corrupted_frame_is_rerendered(lift):
         calls["n"] += 1
         return noise if calls["n"] == 1 else real(camera, height, width)
 
+    # a re-render first makes this environment's GL context current again (another one may be current: the
+    # frames are noise until it is), also through the environment's counting renderer
+    gl_ctx = lift.sim._render_context_offscreen.gl_ctx
+    made_current = []
+    monkeypatch.setattr(gl_ctx, "make_current", lambda original=gl_ctx.make_current: (made_current.append(1), original())[1])
     before = lift.corrupted_frames
     lift._raw_render = flaky
     try:
@@ -249,6 +254,7 @@ def test_corrupted_frame_is_rerendered(lift):
     finally:
         lift._raw_render = real
     assert lift.corrupted_frames == before + 1
+    assert made_current == [1]
     first = obs["cameras"]["agentview"]["rgb"]
     assert not C.is_corrupted_frame(first)
     np.testing.assert_array_equal(first, lift.render("agentview"))

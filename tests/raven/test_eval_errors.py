@@ -105,7 +105,7 @@ def test_an_episode_whose_frames_cannot_be_rendered_runs_again_in_a_rebuilt_envi
 def test_an_episode_that_never_renders_fails_the_evaluation_after_its_retries(tmp_path):
     settings = EvalSettings(checkpoint=str(tmp_path), episodes=2, workers=1, max_steps=7, render_retries=2,
                             policy_loader=f"{__name__}:still_policy", env_factory=f"{__name__}:counting_env")
-    with pytest.raises(WorkerError, match="RenderError: camera 'agentview'.*corrupted"):
+    with pytest.raises(WorkerError, match=r"RenderError: seed 100001 \(episode 1\), in 3 environments: camera 'agentview'.*corrupted"):
         evaluate(settings, progress=False)
     with pytest.raises(ValueError, match="render_retries"):
         evaluate(EvalSettings(checkpoint=str(tmp_path), render_retries=-1), progress=False)

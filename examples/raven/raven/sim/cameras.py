@@ -234,7 +234,7 @@ def render_rgb(
 
     roughness = 0.0
     for attempt in range(max_retries + 1):
-        if attempt and renderer is None:
+        if attempt:  # also with a ``renderer``: the environment's renderer wraps ``sim.render`` to count frames
             _make_render_context_current(sim)
         img = _render()
         roughness = frame_roughness(img)
