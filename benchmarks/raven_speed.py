@@ -298,6 +298,10 @@ def main(argv: list[str] | None = None) -> None:
             if r["compiled"]:
                 fast = r["compiled"]["compiled"]
                 print(f"{r['preset']} inference compiled {1e3 * fast:.1f} ms wall per chunk: {'OK' if fast <= goal else 'MISSED'}")
+            if r["onnx"]:
+                fast = r["onnx"]["onnx"]
+                print(f"{r['preset']} inference exported, onnxruntime {1e3 * fast:.1f} ms wall per chunk: "
+                      f"{'OK' if fast <= goal else 'MISSED'}")
     if peak is not None:
         print(f"cpu-small training run peak memory {peak:.2f} GiB ({a.memory_steps} steps, batch "
               f"{preset('cpu-small').train.batch_size}; target < 4 GiB): {'OK' if peak < 4 else 'MISSED'}")
