@@ -8,6 +8,7 @@ collections of the same seeds trained two different runs (the demo's validation 
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import pytest
@@ -40,8 +41,6 @@ def test_canonical_order_is_natural_key_order_then_index(tmp_path):
 def test_episode_keys_are_read_from_the_files_when_meta_json_does_not_list_them(tmp_path):
     root = write_in_order(tmp_path / "ds", ["seed:3", "seed:1"])
     meta = root / "meta.json"
-    import json
-
     content = json.loads(meta.read_text())
     content["episodes"] = []  # an index written before the episodes (or by an older writer)
     meta.write_text(json.dumps(content))
