@@ -186,7 +186,7 @@ def test_an_episode_that_never_renders_fails_the_collection_after_its_retries(tm
 
     started = _break_first_env(monkeypatch, always=True)
     out = tmp_path / "lift"
-    with pytest.raises(RenderError, match="corrupted"):
+    with pytest.raises(RenderError, match=r"^seed 10, in 3 environments: .*corrupted"):
         collect("Lift", 1, out, workers=0, height=H, width=W, seed=10, progress=False, render_retries=2)
     assert [s for s, _ in started] == [10, 10, 10]
     assert len({id(e) for _, e in started}) == 3  # three environments, all alive in `started`

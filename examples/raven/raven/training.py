@@ -381,7 +381,7 @@ def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
     ``data.max_episodes`` (the first N), the split and the sample order follow the demonstrations, not the order
     in which parallel collection workers wrote them.
     """
-    from raven.data import SequenceDataset
+    from raven.data import EpisodeDataset, SequenceDataset
 
     kwargs: dict[str, Any] = dict(
         obs_steps=cfg.model.n_obs_steps,
@@ -390,8 +390,6 @@ def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
         resize=cfg.data.resize or None,
         cache_frames=cfg.data.cache_frames,
     )
-    from raven.data import EpisodeDataset
-
     episodes = EpisodeDataset(cfg.data.dataset)
     order = episodes.canonical_order()  # by episode key: independent of the order parallel writers finished
     if cfg.data.max_episodes:

@@ -23,7 +23,7 @@ from typing import Any, Callable
 import numpy as np
 
 from raven.errors import UserError, WorkerError, WorkerUserError
-from raven.sim.cameras import RenderError, run_with_render_retries  # numpy only: importing it does not import robosuite
+from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
 
 __all__ = ["EvalSettings", "EpisodeResult", "run_episode", "evaluate", "load_policy_from_checkpoint"]
 
@@ -234,14 +234,10 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
                 env = None  # closed: if the rebuild fails, `finally` has nothing left to close
                 env, perturber = build_env()
 
-            try:
-                result, attempt = run_with_render_retries(
-                    lambda attempt: run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path,
-                                                perturber=perturber),
-                    rebuild, settings.render_retries)
-            except RenderError as exc:  # name the episode, so that it can be run again on its own
-                raise RenderError(f"seed {settings.base_seed + i} (episode {i}), in {settings.render_retries + 1} "
-                                  f"environments: {exc}") from exc
+            result, attempt = run_with_render_retries(
+                lambda attempt: run_episode(env, policy, settings.base_seed + i, max_steps, video_path=video_path,
+                                            perturber=perturber),
+                rebuild, settings.render_retries, episode=f"seed {settings.base_seed + i} (episode {i})")
             if attempt:
                 result.extra["render_retries"] = attempt
             results.put(("ok", i, asdict(result)))

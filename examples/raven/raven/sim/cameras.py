@@ -49,7 +49,8 @@ class RenderError(RuntimeError):
     """
 
 
-def run_with_render_retries(run: Callable[[int], T], rebuild: Callable[[], None], retries: int) -> tuple[T, int]:
+def run_with_render_retries(run: Callable[[int], T], rebuild: Callable[[], None], retries: int,
+                            episode: str | None = None) -> tuple[T, int]:
     """``run()`` an episode; after a :class:`RenderError`, ``rebuild()`` the environment and run it again.
 
     Args:
@@ -57,20 +58,26 @@ def run_with_render_retries(run: Callable[[int], T], rebuild: Callable[[], None]
             rerun's number; what a failed try left is discarded).
         rebuild: closes the broken environment and builds a new one for ``run`` to use.
         retries: how many reruns at most (0: none).
+        episode: names the episode in the final error (``"seed 100001 (episode 1)"``), so that it can be
+            run again on its own.
 
     Returns:
         ``run``'s result and how many reruns it took.
 
     Raises:
-        RenderError: the episode could not be rendered in ``retries + 1`` environments.
+        RenderError: the episode could not be rendered in ``retries + 1`` environments (its message starts
+            with ``episode`` and the number of environments tried when ``episode`` is given).
     """
     for attempt in range(retries + 1):
         try:
             return run(attempt), attempt
-        except RenderError:
-            if attempt == retries:
+        except RenderError as exc:
+            if attempt < retries:
+                rebuild()
+            elif episode is None:
                 raise
-            rebuild()
+            else:
+                raise RenderError(f"{episode}, in {retries + 1} environments: {exc}") from exc
     raise AssertionError("unreachable")  # the loop returns or raises
 
 

@@ -157,7 +157,7 @@ def _worker_run(seed: int) -> EpisodeOutcome:
 
         outcome, attempt = run_with_render_retries(
             lambda attempt: _run_claimed(_WORKER["env"], writer, config, seed, start, attempt), rebuild,
-            config["render_retries"])
+            config["render_retries"], episode=f"seed {seed}")
         outcome.render_retries = attempt
         return outcome
     finally:
