@@ -161,7 +161,8 @@ class Experiment:
         out = self.args.out / "data" / f"{task}{'-viewpoint' if viewpoint else ''}"
         episodes = max(self.args.viewpoint_demos if viewpoint else self.args.demos)
         cmd = [sys.executable, str(HERE / "collect.py"), "--task", task, "--episodes", str(episodes), "--out", str(out),
-               "--workers", str(self.args.workers), "--seed", str(self.args.seed), "--no-progress"]
+               "--workers", str(self.args.workers), "--seed", str(self.args.seed), "--no-progress",
+               "--height", str(self.args.height), "--width", str(self.args.width)]
         if viewpoint:
             cmd.append("--viewpoint")
         self._run(f"collect-{out.name}", cmd)
@@ -206,7 +207,8 @@ class Experiment:
         if not (out / "result.json").exists():
             cmd = [sys.executable, str(HERE / "eval.py"), "--checkpoint", str(run_dir), "--task", cell.task,
                    "--episodes", str(self.args.eval_episodes), "--workers", str(self.eval_workers), "--out", str(out),
-                   "--videos", str(self.args.videos), "--seed", str(self.args.eval_seed), "--no-progress"]
+                   "--videos", str(self.args.videos), "--seed", str(self.args.eval_seed), "--no-progress",
+                   "--height", str(self.args.height), "--width", str(self.args.width)]
             if self.args.eval_max_steps:
                 cmd += ["--max-steps", str(self.args.eval_max_steps)]
             if cell.condition == "viewpoint":
@@ -474,6 +476,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
                    help="episode step limit: a number, or 'benchmark' (prior work's maximum episode length, "
                         "eval.py --max-steps; default: the task's horizon)")
     p.add_argument("--videos", type=int, default=1, help="rollout videos per evaluation")
+    p.add_argument("--height", type=int, default=84,
+                   help="camera image height of the collected demonstrations and the evaluations (pixels)")
+    p.add_argument("--width", type=int, default=84, help="camera image width (pixels), as --height")
     p.add_argument("--workers", type=int, default=2, help="worker processes of collection and evaluation")
     p.add_argument("--jobs", type=int, default=2, help="training and evaluation steps run at once")
     p.add_argument("--seed", type=int, default=0)
@@ -500,6 +505,8 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--policy-steps: expected at least 1 step per policy")
     if args.jobs < 1 or args.workers < 1:
         p.error("--jobs and --workers must be at least 1")
+    if args.height < 1 or args.width < 1:
+        p.error(f"--height/--width: expected positive image sizes in pixels, got {args.height} x {args.width}")
     if args.eval_max_steps is not None:
         from raven.sim.tasks import eval_horizon
 

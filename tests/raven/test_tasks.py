@@ -1,6 +1,10 @@
-"""The tasks' step limits: the default ``horizon`` and prior work's ``benchmark_horizon`` (``--max-steps benchmark``)."""
+"""The tasks' step limits (the default ``horizon`` and prior work's ``benchmark_horizon``, ``--max-steps
+benchmark``), and what experiment.py passes on to collection and evaluation."""
 
 from __future__ import annotations
+
+import json
+from pathlib import Path
 
 import pytest
 from example_scripts import load_script
@@ -53,3 +57,39 @@ def test_experiment_refuses_a_bad_step_limit_by_name(capsys):
     with pytest.raises(SystemExit):
         experiment.parse_args(["--tasks", "Stack", "--eval-max-steps", "0"])
     assert "--eval-max-steps: max_steps must be a positive int or 'benchmark', got '0'" in capsys.readouterr().err
+
+
+def test_experiment_collects_and_evaluates_at_the_image_size_it_is_given(tmp_path, monkeypatch, capsys):
+    """``--height/--width`` reach both the collection and every evaluation (a policy trained on 128 x 128
+    frames is evaluated on 128 x 128 frames); 84 x 84 by default; a size below one pixel is refused by name."""
+    import experiment  # examples/raven/experiment.py
+
+    def commands(argv: list[str]) -> list[list[str]]:
+        exp = experiment.Experiment(experiment.parse_args(argv + ["--tasks", "Stack", "--out", str(tmp_path)]))
+        calls: list[list[str]] = []
+
+        def run(name: str, cmd: list[str]) -> None:
+            calls.append(cmd)
+            if name.startswith("eval-"):  # what eval.py would leave behind
+                out = Path(cmd[cmd.index("--out") + 1])
+                out.mkdir(parents=True, exist_ok=True)
+                (out / "result.json").write_text(json.dumps({"episodes": [{"success": True}]}))
+
+        monkeypatch.setattr(exp, "_run", run)
+        monkeypatch.setattr(exp, "write", lambda: None)
+        exp.collect("Stack", viewpoint=False)
+        exp.evaluate(tmp_path / "runs" / "raven", experiment.Cell("Stack", 2, "raven", "nominal"))
+        return calls
+
+    def size(cmd: list[str]) -> tuple[str, str]:
+        return cmd[cmd.index("--height") + 1], cmd[cmd.index("--width") + 1]
+
+    collect, evaluate = commands(["--height", "128", "--width", "112"])
+    assert Path(collect[1]).name == "collect.py" and Path(evaluate[1]).name == "eval.py"
+    assert size(collect) == size(evaluate) == ("128", "112")
+    for path in tmp_path.rglob("result.json"):
+        path.unlink()
+    assert [size(c) for c in commands([])] == [("84", "84"), ("84", "84")]
+    with pytest.raises(SystemExit):
+        experiment.parse_args(["--tasks", "Stack", "--height", "0"])
+    assert "--height/--width: expected positive image sizes in pixels, got 0 x 84" in capsys.readouterr().err
