@@ -64,8 +64,8 @@ def test_experiment_collects_and_evaluates_at_the_image_size_it_is_given(tmp_pat
     frames is evaluated on 128 x 128 frames); 84 x 84 by default; a size below one pixel is refused by name."""
     import experiment  # examples/raven/experiment.py
 
-    def commands(argv: list[str]) -> list[list[str]]:
-        exp = experiment.Experiment(experiment.parse_args(argv + ["--tasks", "Stack", "--out", str(tmp_path)]))
+    def commands(argv: list[str], out: Path) -> list[list[str]]:
+        exp = experiment.Experiment(experiment.parse_args(argv + ["--tasks", "Stack", "--out", str(out)]))
         calls: list[list[str]] = []
 
         def run(name: str, cmd: list[str]) -> None:
@@ -78,18 +78,16 @@ def test_experiment_collects_and_evaluates_at_the_image_size_it_is_given(tmp_pat
         monkeypatch.setattr(exp, "_run", run)
         monkeypatch.setattr(exp, "write", lambda: None)
         exp.collect("Stack", viewpoint=False)
-        exp.evaluate(tmp_path / "runs" / "raven", experiment.Cell("Stack", 2, "raven", "nominal"))
+        exp.evaluate(out / "runs" / "raven", experiment.Cell("Stack", 2, "raven", "nominal"))
         return calls
 
     def size(cmd: list[str]) -> tuple[str, str]:
         return cmd[cmd.index("--height") + 1], cmd[cmd.index("--width") + 1]
 
-    collect, evaluate = commands(["--height", "128", "--width", "112"])
+    collect, evaluate = commands(["--height", "128", "--width", "112"], tmp_path / "sized")
     assert Path(collect[1]).name == "collect.py" and Path(evaluate[1]).name == "eval.py"
     assert size(collect) == size(evaluate) == ("128", "112")
-    for path in tmp_path.rglob("result.json"):
-        path.unlink()
-    assert [size(c) for c in commands([])] == [("84", "84"), ("84", "84")]
+    assert [size(c) for c in commands([], tmp_path / "default")] == [("84", "84"), ("84", "84")]
     with pytest.raises(SystemExit):
         experiment.parse_args(["--tasks", "Stack", "--height", "0"])
     assert "--height/--width: expected positive image sizes in pixels, got 0 x 84" in capsys.readouterr().err
