@@ -43,12 +43,20 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--viewpoint", action="store_true", help="orbit the agent-view camera at every reset (+-40 yaw, +-20 pitch)")
     parser.add_argument("--render-retries", type=int, default=2,
                         help="reruns of an episode whose frames cannot be rendered, in a rebuilt environment")
+    parser.add_argument("--action-noise", default=None, metavar="KEY=VALUE,...",
+                        help="disturb the executed actions, record the expert's (DART): e.g. "
+                             "pos_std=0.004,rot_std=0.03,correlation_steps=10 (metres, radians, steps)")
     parser.add_argument("--no-progress", action="store_true")
     args = parser.parse_args(argv)
 
+    from raven.sim.action_noise import parse_action_noise
     from raven.sim.collect import collect
 
     spec = get_task(args.task)
+    try:
+        action_noise = parse_action_noise(args.action_noise)
+    except ValueError as e:
+        parser.error(str(e))
     robots = args.robots[0] if len(args.robots) == 1 else args.robots
     if not isinstance(robots, str) and len(robots) != spec.num_robots:
         parser.error(f"--robots: {args.task} needs {spec.num_robots} robot(s), got {args.robots}")
@@ -71,6 +79,7 @@ def main(argv: list[str] | None = None) -> int:
         progress=not args.no_progress,
         viewpoint=args.viewpoint,
         render_retries=args.render_retries,
+        action_noise=action_noise,
     )
     tried = len(result.outcomes)
     print(

@@ -23,6 +23,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from raven.sim.action_noise import ActionNoise  # numpy and torch only
 from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
 
 __all__ = ["CollectResult", "EpisodeOutcome", "collect", "existing_seeds"]
@@ -187,12 +188,15 @@ def _run_claimed(env: Any, writer: Any, config: dict[str, Any], seed: int, start
         "horizon": env.horizon,
         "viewpoint": viewpoint,
         "episode_key": seed_key(seed),
+        "action_noise": config.get("action_noise"),
     }
     if render_retries:
         metadata["render_retries"] = int(render_retries)
     rec = writer.record_episode(metadata)
     try:
-        result = run_episode(env, seed, expert=expert, settle_steps=config["settle_steps"], on_step=rec.add_step)
+        noise = ActionNoise(**config["action_noise"]) if config.get("action_noise") else None
+        result = run_episode(env, seed, expert=expert, settle_steps=config["settle_steps"], on_step=rec.add_step,
+                             action_noise=noise)
     except BaseException:
         rec.discard()
         raise
@@ -233,8 +237,10 @@ def _check_int(name: str, value: Any, minimum: int) -> int:
     return value
 
 
-def _check_existing(out: Path, task: str, cameras: Sequence[str], height: int, width: int) -> None:
-    """Refuse to append to a dataset of another task / cameras / resolution (clear error before any work)."""
+def _check_existing(out: Path, task: str, cameras: Sequence[str], height: int, width: int,
+                    action_noise: dict[str, float] | None = None) -> None:
+    """Refuse to append to a dataset of another task / cameras / resolution / action noise (clear error before any
+    work)."""
     import json
 
     meta_path = out / "meta.json"
@@ -250,6 +256,9 @@ def _check_existing(out: Path, task: str, cameras: Sequence[str], height: int, w
         size = (info.get("height"), info.get("width"))
         if size != (None, None) and size != (height, width):
             raise ValueError(f"height/width: {str(out)!r} has {name} images of {size}, got {(height, width)}")
+    have_noise = (meta.get("metadata") or {}).get("action_noise")
+    if have_noise != action_noise:
+        raise ValueError(f"action_noise: {str(out)!r} was collected with action noise {have_noise}, got {action_noise}")
 
 
 def collect(
@@ -273,6 +282,7 @@ def collect(
     start_method: str = "spawn",
     viewpoint: bool = False,
     render_retries: int = 2,
+    action_noise: ActionNoise | None = None,
 ) -> CollectResult:
     """Collect ``episodes`` successful expert episodes of ``task`` into the dataset directory ``out``.
 
@@ -300,6 +310,9 @@ def collect(
             (:class:`raven.sim.cameras.RenderError`, a broken render context) runs again from its seed in a
             rebuilt environment before the collection fails; a retried episode's metadata records
             ``render_retries``.
+        action_noise: disturb the executed actions while recording the expert's (DART,
+            :mod:`raven.sim.action_noise`); seeded by the episode seed; stored in the dataset's and every episode's
+            metadata (``action_noise``). A dataset is only appended to with the noise it was collected with.
 
     Returns:
         A :class:`CollectResult`.
@@ -315,9 +328,12 @@ def collect(
     _check_int("max_attempts", max_attempts, 1)
     _check_int("settle_steps", settle_steps, 0)
     _check_int("render_retries", render_retries, 0)
+    if action_noise is not None and not isinstance(action_noise, ActionNoise):
+        raise TypeError(f"action_noise: expected an ActionNoise or None, got {type(action_noise).__name__}")
+    noise_dict = action_noise.to_dict() if action_noise is not None and action_noise.active else None
     cams = list(spec.cameras if cameras is None else ([cameras] if isinstance(cameras, str) else cameras))
     out_path = Path(out)
-    _check_existing(out_path, spec.name, cams, height, width)
+    _check_existing(out_path, spec.name, cams, height, width, noise_dict)
 
     from raven.data import DatasetMeta, DatasetWriter
 
@@ -337,6 +353,7 @@ def collect(
                 "control_mode": control_mode,
                 "image_size": [height, width],
                 "viewpoint_perturbation": bool(viewpoint),
+                "action_noise": noise_dict,
             },
         ),
         compression=compression,
@@ -356,6 +373,7 @@ def collect(
         "settle_steps": settle_steps,
         "viewpoint": bool(viewpoint),
         "render_retries": render_retries,
+        "action_noise": noise_dict,
         "mujoco_gl": os.environ.get("MUJOCO_GL", "egl"),
         "sys_path": list(sys.path),
     }

@@ -27,6 +27,7 @@ import torch
 from scipy.spatial.transform import Rotation, Slerp
 
 from geotok.groups import matrix_to_quat_wxyz
+from raven.sim.action_noise import ActionNoise
 from raven.sim.env import RavenSimEnv
 
 __all__ = [
@@ -687,6 +688,7 @@ def run_episode(
     settle_steps: int = 0,
     expert: Expert | None = None,
     on_step: Callable[[dict[str, Any], dict[str, dict[str, np.ndarray]]], None] | None = None,
+    action_noise: ActionNoise | None = None,
 ) -> EpisodeResult:
     """Roll out the task's expert for one seeded episode.
 
@@ -701,7 +703,11 @@ def run_episode(
         settle_steps: steps to keep going after the first success.
         expert: an expert to reuse (default: :func:`make_expert`).
         on_step: called as ``on_step(obs_t, action_t)`` before each action is executed (the pairs an episode
-            file stores: the observation at ``t`` and the action issued after it).
+            file stores: the observation at ``t`` and the action issued after it). ``action_t`` is the expert's
+            own action, also with ``action_noise``.
+        action_noise: disturb the executed actions (:mod:`raven.sim.action_noise`, DART): the environment executes a
+            perturbed copy of each expert action, drawn from a generator seeded by ``seed``; ``on_step`` and
+            ``record`` get the expert's action. ``None`` (default) executes the expert's actions.
     """
     if isinstance(seed, bool) or not isinstance(seed, (int, np.integer)):
         raise TypeError(f"seed must be an int, got {type(seed).__name__}")
@@ -712,6 +718,10 @@ def run_episode(
     expert = make_expert(env, seed=int(seed)) if expert is None else expert
     expert.reset(seed=int(seed))
     result = EpisodeResult(seed=int(seed), success=False, steps=0)
+    noise = None
+    if action_noise is not None and action_noise.active:
+        # its own stream (seed, 1): the expert's variation (seed) stays what it is without noise
+        noise = action_noise.process(np.random.default_rng([int(seed), 1]), env.robot_names)
     if record:
         result.observations.append(obs)
     after = 0
@@ -719,7 +729,7 @@ def run_episode(
         action = expert.act()
         if on_step is not None:
             on_step(obs, action)
-        obs, _, _, info = env.step(action)
+        obs, _, _, info = env.step(action if noise is None else noise.perturb(action))
         result.steps = t + 1
         if record:
             result.actions.append(action)
