@@ -165,6 +165,8 @@ class Experiment:
                "--height", str(self.args.height), "--width", str(self.args.width)]
         if viewpoint:
             cmd.append("--viewpoint")
+        if self.args.action_noise:
+            cmd += ["--action-noise", self.args.action_noise]
         self._run(f"collect-{out.name}", cmd)
         return out
 
@@ -479,6 +481,9 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
     p.add_argument("--height", type=int, default=84,
                    help="camera image height of the collected demonstrations and the evaluations (pixels)")
     p.add_argument("--width", type=int, default=84, help="camera image width (pixels), as --height")
+    p.add_argument("--action-noise", default=None, metavar="KEY=VALUE,...",
+                   help="demonstrations with disturbed executed actions and the expert's recorded (DART; collect.py "
+                        "--action-noise), e.g. pos_std=0.004,rot_std=0.03,correlation_steps=10")
     p.add_argument("--workers", type=int, default=2, help="worker processes of collection and evaluation")
     p.add_argument("--jobs", type=int, default=2, help="training and evaluation steps run at once")
     p.add_argument("--seed", type=int, default=0)
@@ -507,6 +512,13 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         p.error("--jobs and --workers must be at least 1")
     if args.height < 1 or args.width < 1:
         p.error(f"--height/--width: expected positive image sizes in pixels, got {args.height} x {args.width}")
+    if args.action_noise:
+        from raven.sim.action_noise import parse_action_noise
+
+        try:
+            parse_action_noise(args.action_noise)
+        except ValueError as exc:
+            p.error(str(exc))
     if args.eval_max_steps is not None:
         from raven.sim.tasks import eval_horizon
 

@@ -193,3 +193,25 @@ def test_an_episode_that_never_renders_fails_the_collection_after_its_retries(tm
     assert existing_seeds(out) == set()  # nothing of the broken episode was kept
     with pytest.raises(ValueError, match="render_retries"):
         collect("Lift", 1, out, workers=0, render_retries=-1, progress=False)
+
+
+def test_collect_with_action_noise_records_it_and_refuses_to_mix_it(tmp_path):
+    import json
+
+    from raven.sim.action_noise import ActionNoise
+
+    out = tmp_path / "lift-noise"
+    noise = ActionNoise(pos_std=0.004, rot_std=0.03, correlation_steps=10)
+    result = collect("Lift", 1, out, workers=0, height=H, width=W, seed=3, progress=False, action_noise=noise)
+    assert result.written == 1
+    meta = json.loads((out / "meta.json").read_text())
+    assert meta["metadata"]["action_noise"] == noise.to_dict()
+    with EpisodeDataset(out) as ds:
+        assert ds.episode_metadata(0)["action_noise"] == noise.to_dict()
+    with pytest.raises(ValueError, match="action_noise"):
+        collect("Lift", 2, out, workers=0, height=H, width=W, seed=3, progress=False)
+    with pytest.raises(ValueError, match="action_noise"):
+        collect("Lift", 2, out, workers=0, height=H, width=W, seed=3, progress=False,
+                action_noise=ActionNoise(pos_std=0.008))
+    with pytest.raises(TypeError, match="action_noise"):
+        collect("Lift", 2, tmp_path / "other", workers=0, height=H, width=W, progress=False, action_noise={"pos_std": 1})

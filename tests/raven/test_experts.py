@@ -93,3 +93,39 @@ def test_make_expert_rejects_other_tasks():
             EXPERTS["Stack"](env)
     finally:
         env.close()
+
+
+def test_run_episode_with_action_noise_executes_a_disturbed_copy_and_records_the_experts_action(monkeypatch):
+    from raven.sim.action_noise import ActionNoise
+
+    env = make("Lift", render=False)
+    try:
+        executed, recorded = [], []
+        step = env.step
+
+        def spy(action, *args, **kwargs):
+            executed.append(action)
+            return step(action, *args, **kwargs)
+
+        monkeypatch.setattr(env, "step", spy)
+        noise = ActionNoise(pos_std=0.004, rot_std=0.03, correlation_steps=10)
+        result = run_episode(env, 7, on_step=lambda o, a: recorded.append(a), action_noise=noise)
+        assert result.success  # 4 mm of disturbance: the closed-loop expert still lifts the cube
+        assert len(executed) == len(recorded) == result.steps
+        offsets = np.array([e["robot0"]["target_pos"] - r["robot0"]["target_pos"] for e, r in zip(executed, recorded)])
+        assert 0.002 < np.std(offsets) < 0.008  # the disturbance: about 4 mm per axis
+        for e, r in zip(executed, recorded):  # the gripper command is never disturbed
+            np.testing.assert_array_equal(e["robot0"]["gripper"], r["robot0"]["gripper"])
+        # the recorded actions are the expert's: its first action, from the same reset, is the undisturbed run's
+        clean = []
+        monkeypatch.setattr(env, "step", step)
+        run_episode(env, 7, max_steps=1, on_step=lambda o, a: clean.append(a))
+        np.testing.assert_array_equal(clean[0]["robot0"]["target_pos"], recorded[0]["robot0"]["target_pos"])
+        # ... and later ones follow the disturbed state (the expert is closed-loop), so they differ from it
+        again = []
+        run_episode(env, 7, on_step=lambda o, a: again.append(a))
+        n = min(len(again), len(recorded))
+        assert max(np.linalg.norm(a["robot0"]["target_pos"] - r["robot0"]["target_pos"])
+                   for a, r in zip(again[:n], recorded[:n])) > 1e-4
+    finally:
+        env.close()
