@@ -91,3 +91,25 @@ def test_experiment_collects_and_evaluates_at_the_image_size_it_is_given(tmp_pat
     with pytest.raises(SystemExit):
         experiment.parse_args(["--tasks", "Stack", "--height", "0"])
     assert "--height/--width: expected positive image sizes in pixels, got 0 x 84" in capsys.readouterr().err
+
+
+def test_experiment_collects_with_the_action_noise_it_is_given(tmp_path, monkeypatch, capsys):
+    """``--action-noise`` reaches the collections (nominal and viewpoint), is absent by default, and a malformed one
+    is refused by name before any work."""
+    import experiment  # examples/raven/experiment.py
+
+    def collect_commands(argv: list[str], out: Path) -> list[list[str]]:
+        exp = experiment.Experiment(experiment.parse_args(argv + ["--tasks", "Stack", "--out", str(out)]))
+        calls: list[list[str]] = []
+        monkeypatch.setattr(exp, "_run", lambda name, cmd: calls.append(cmd))
+        exp.collect("Stack", viewpoint=False)
+        exp.collect("Stack", viewpoint=True)
+        return calls
+
+    noise = "pos_std=0.004,rot_std=0.03"
+    for cmd in collect_commands(["--action-noise", noise], tmp_path / "noisy"):
+        assert cmd[cmd.index("--action-noise") + 1] == noise
+    assert all("--action-noise" not in cmd for cmd in collect_commands([], tmp_path / "clean"))
+    with pytest.raises(SystemExit):
+        experiment.parse_args(["--tasks", "Stack", "--action-noise", "pos=1"])
+    assert "--action-noise: expected KEY=VALUE pairs" in capsys.readouterr().err
