@@ -1,0 +1,27 @@
+#!/usr/bin/env bash
+# How these directories were made (2026-12-23, the 2-core CPU, two jobs at a time with one thread each, commit 05bd201):
+# RAVEN cpu-small (the preset as it is, k = 4) on NutAssemblySquare, 50 scripted demonstrations collected with the
+# executed actions disturbed and the expert's recorded (DART, collect.py --action-noise; docs/raven/robosuite.rst),
+# 45 minutes of training by the clock at batch 32, evaluated without any disturbance on the same 50 seeds
+# (100000-100049) as every NutAssemblySquare cell, executing 8 steps of each chunk.
+export MUJOCO_GL=egl PYOPENGL_PLATFORM=egl OMP_NUM_THREADS=1
+common="--tasks NutAssemblySquare --demos 50 --policies raven --conditions nominal --train-minutes 45 --batch-size 32
+        --eval-episodes 50 --workers 1 --jobs 1 --videos 1"
+# noise-4mm/: 4 mm and 0.03 rad per axis, half a second correlation (collected first with two workers, then trained
+# beside the collection of noise-8mm/ and that one's training)
+python examples/raven/collect.py --task NutAssemblySquare --episodes 50 --out runs/square-dart4/data/NutAssemblySquare \
+  --workers 2 --seed 0 --action-noise pos_std=0.004,rot_std=0.03,correlation_steps=10
+python examples/raven/experiment.py $common --action-noise pos_std=0.004,rot_std=0.03,correlation_steps=10 \
+  --out runs/square-dart4
+# noise-8mm/: 8 mm and 0.05 rad per axis
+python examples/raven/collect.py --task NutAssemblySquare --episodes 50 --out runs/square-dart8/data/NutAssemblySquare \
+  --workers 1 --seed 0 --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10
+python examples/raven/experiment.py $common --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 \
+  --out runs/square-dart8
+# noise-4mm/ also in a moved world frame (the same command with --conditions nominal world-frame resumes: only the new
+# evaluation runs) and on 50 seeds it was not measured on (200000-200049), beside noise-8mm/'s evaluation:
+python examples/raven/experiment.py $common --conditions nominal world-frame \
+  --action-noise pos_std=0.004,rot_std=0.03,correlation_steps=10 --out runs/square-dart4
+R=runs/square-dart4/runs/raven-NutAssemblySquare-50demos
+python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 200000 --workers 1 \
+  --videos 1 --out $R/eval-NutAssemblySquare-nominal-seeds-200000
