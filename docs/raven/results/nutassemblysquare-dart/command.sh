@@ -25,3 +25,9 @@ python examples/raven/experiment.py $common --conditions nominal world-frame \
 R=runs/square-dart4/runs/raven-NutAssemblySquare-50demos
 python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 200000 --workers 1 \
   --videos 1 --out $R/eval-NutAssemblySquare-nominal-seeds-200000
+# baselines-8mm/: the bc floor (its preset's batch 64) and the Diffusion Policy baseline on noise-8mm/'s demonstrations,
+# 45 minutes each, both trainings at once, one thread each (after noise-8mm/'s training)
+mkdir -p runs/square-dart8-baselines && ln -sfn ../square-dart8/data runs/square-dart8-baselines/data
+python examples/raven/experiment.py --tasks NutAssemblySquare --demos 50 --policies bc diffpo --conditions nominal \
+  --train-minutes 45 --batch-size 32 --policy-set bc:train.batch_size=64 --eval-episodes 50 --workers 2 --jobs 2 \
+  --videos 1 --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/square-dart8-baselines
