@@ -224,6 +224,8 @@ def test_projection_lands_on_the_marked_pixel_after_crop_and_resize(tmp_path):
     checked = 0
     for resize, crop in [(None, (40, 40)), ((24, 32), (20, 26)), ((96, 128), (80, 100))]:
         sd = SequenceDataset(tmp_path / "ds", obs_steps=1, crop=crop, resize=resize, train=True)
+        assert sd.stored_image_sizes == {"front": (Hs, Ws)}
+        assert sd.frame_sizes == {"front": resize or (Hs, Ws)} and sd.image_sizes == {"front": crop}
         for t in range(T):
             for _ in range(3):
                 s = sd[t]["obs"]["cameras"]["front"]

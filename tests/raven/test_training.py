@@ -402,21 +402,28 @@ def test_torchrun_ranks_stop_together_when_the_time_budget_is_spent(dataset, tmp
     assert state["world_size"] == 2 and state["step"] == record["step"]
 
 
-def test_a_crop_far_smaller_than_the_frames_is_warned_about():
+def test_a_crop_far_smaller_than_the_frames_is_warned_about(dataset: Path, tmp_path: Path):
     """A preset's 76-pixel crop left on 128 x 128 frames trains consistently but sees a third of the scene: warned,
-    with the crop to set; the presets' own crop of 84 x 84 frames is not."""
+    with the crop to set; the presets' own crop of 84 x 84 frames is not. build_datasets warns from the frames the
+    crop is cut from, after ``data.resize``."""
     import warnings
 
-    from raven.training import warn_small_crop
+    from raven.training import build_datasets, warn_small_crop
 
     with pytest.warns(UserWarning, match=r"model.crop_size=76 .* 'agentview'.* 128 x 128 .*model.crop_size=115"):
-        warn_small_crop(76, {"agentview": (128, 128)})
-    with pytest.warns(UserWarning, match="crop_size"):
+        warn_small_crop((76, 76), {"agentview": (128, 128)})
+    with pytest.warns(UserWarning, match="crop_size=60,76"):
         warn_small_crop((60, 76), {"agentview": (84, 84)})
-    with pytest.warns(UserWarning, match="128 x 128"):  # data.resize replaces the stored size
-        warn_small_crop(76, {"agentview": (84, 84)}, resize=128)
     with warnings.catch_warnings():
         warnings.simplefilter("error")
-        warn_small_crop(76, {"agentview": (84, 84), "wrist": (84, 84)})
-        warn_small_crop(116, {"agentview": (128, 128)})
+        warn_small_crop((76, 76), {"agentview": (84, 84), "wrist": (84, 84)})
+        warn_small_crop((116, 116), {"agentview": (128, 128)})
         warn_small_crop(None, {"agentview": (128, 128)})
+
+    cfg = tiny_config(dataset, tmp_path, "--model.crop_size", "36")  # the synthetic frames are 40 x 40
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", UserWarning)
+        build_datasets(cfg)
+    cfg = tiny_config(dataset, tmp_path, "--model.crop_size", "36", "--data.resize", "64")  # 36 of 64
+    with pytest.warns(UserWarning, match=r"64 x 64 .*model.crop_size=58"):
+        build_datasets(cfg)

@@ -395,7 +395,7 @@ def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
     if cfg.data.max_episodes:
         order = order[: cfg.data.max_episodes]
     full = SequenceDataset(episodes, train=True, episodes=order, **kwargs)
-    warn_small_crop(cfg.model.crop_size, full.stored_image_sizes, cfg.data.resize)
+    warn_small_crop(full.crop, full.frame_sizes)
     if cfg.data.val_fraction <= 0 or full.num_episodes < 2:
         return full, None
     return full.split(cfg.data.val_fraction, seed=cfg.train.seed)
@@ -405,26 +405,25 @@ def build_datasets(cfg: Config) -> tuple[Dataset, Dataset | None]:
 SMALL_CROP_FRACTION = 0.75
 
 
-def warn_small_crop(crop_size: int | tuple[int, int] | None, image_sizes: Mapping[str, tuple[int, int]],
-                    resize: int = 0) -> None:
+def warn_small_crop(crop: tuple[int, int] | None, frame_sizes: Mapping[str, tuple[int, int]]) -> None:
     """Warn when ``model.crop_size`` keeps much less of the frames than the presets do (76 of 84: 0.9 of the side).
 
     A crop of 76 on 128 x 128 frames trains and evaluates consistently (the intrinsics follow the crop) but sees a
-    third of the scene: almost always a preset's crop left at its 84 x 84 value. ``image_sizes``: camera name to the
-    stored ``(H, W)``; ``resize`` (``data.resize``, ``> 0``) replaces them.
+    third of the scene: almost always a preset's crop left at its 84 x 84 value. ``crop``: the dataset's resolved
+    ``(H, W)`` crop (:attr:`raven.data.SequenceDataset.crop`, ``None`` for none); ``frame_sizes``: camera name to the
+    ``(H, W)`` it is cut from, after ``data.resize`` (:attr:`raven.data.SequenceDataset.frame_sizes`).
     """
     import warnings
 
-    if not crop_size:
+    if crop is None:
         return
-    ch, cw = (crop_size, crop_size) if isinstance(crop_size, int) else (int(crop_size[0]), int(crop_size[1]))
-    for name, (h, w) in image_sizes.items():
-        if resize:
-            h = w = int(resize)
+    ch, cw = crop
+    shown = ch if ch == cw else f"{ch},{cw}"
+    for name, (h, w) in frame_sizes.items():
         if ch < SMALL_CROP_FRACTION * h or cw < SMALL_CROP_FRACTION * w:
             suggested = int(round(0.9 * min(h, w)))
             warnings.warn(
-                f"model.crop_size={crop_size} keeps {ch / h:.0%} x {cw / w:.0%} of camera {name!r}'s {h} x {w} "
+                f"model.crop_size={shown} keeps {ch / h:.0%} x {cw / w:.0%} of camera {name!r}'s {h} x {w} "
                 f"frames (the presets: 76 of 84); for {h} x {w} frames set model.crop_size={suggested}",
                 stacklevel=2,
             )

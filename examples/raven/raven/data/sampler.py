@@ -147,11 +147,15 @@ class SequenceDataset(torch.utils.data.Dataset):
         self.camera_models = {c: ds.camera_models[c] for c in self.camera_names}
         stored = ds.image_sizes
         self.stored_image_sizes = {c: stored[c] for c in self.camera_names}
+        #: camera name to ``(H, W)`` after ``resize`` and before ``crop``
+        self.frame_sizes: dict[str, tuple[int, int]] = {}
+        #: camera name to the ``(H, W)`` a sample holds (after ``resize`` and ``crop``)
         self.image_sizes: dict[str, tuple[int, int]] = {}
         for c in self.camera_names:
             size = self.resize or self.stored_image_sizes[c]
             if self.crop is not None and (self.crop[0] > size[0] or self.crop[1] > size[1]):
                 raise ValueError(f"crop: {self.crop} is larger than camera {c!r}'s images {size}")
+            self.frame_sizes[c] = size
             self.image_sizes[c] = self.crop or size
 
         # -- preload low-dim streams and camera parameters (float64) ----------------------
