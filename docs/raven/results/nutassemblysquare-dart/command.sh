@@ -31,3 +31,29 @@ mkdir -p runs/square-dart8-baselines && ln -sfn ../square-dart8/data runs/square
 python examples/raven/experiment.py --tasks NutAssemblySquare --demos 50 --policies bc diffpo --conditions nominal \
   --train-minutes 45 --batch-size 32 --policy-set bc:train.batch_size=64 --eval-episodes 50 --workers 2 --jobs 2 \
   --videos 1 --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/square-dart8-baselines
+# 2026-12-23/24 (the 2-core CPU, two trainings at once with one thread each and nothing else running, commit b3be77e):
+# the 8 mm demonstrations collected again (the same 50 seeds, 14 of 64 expert episodes failed as before; two workers,
+# so the files are numbered in another order and the dataset digest differs, the episodes in training's canonical
+# order are the same), then two 45-minute trainings side by side:
+python examples/raven/collect.py --task NutAssemblySquare --episodes 50 --out runs/data-n8/NutAssemblySquare \
+  --workers 2 --seed 0 --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10
+for n in noise-8mm-again noise-8mm-k2; do mkdir -p runs/$n && ln -sfn ../data-n8 runs/$n/data; done
+# noise-8mm-again/: noise-8mm/'s command as it is (k = 4), on the quieter machine
+python examples/raven/experiment.py $common --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 \
+  --out runs/noise-8mm-again
+# noise-8mm-k2/: two (noise, time) draws per observation instead of four (a cheaper step, more steps)
+python examples/raven/experiment.py $common --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 \
+  --policy-set raven:flow.samples_per_observation=2 --out runs/noise-8mm-k2
+# both checkpoints also sampled from zero flow noise (the two evaluations side by side):
+for n in noise-8mm-again noise-8mm-k2; do
+  R=runs/$n/runs/raven-NutAssemblySquare-50demos
+  python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 100000 --workers 1 \
+    --videos 1 --set flow.sample_noise_scale=0 --out $R/eval-NutAssemblySquare-nominal-zero-noise
+done
+# and both in a moved world frame (the experiment commands again with --conditions nominal world-frame: they resume,
+# only the new evaluations run, side by side):
+python examples/raven/experiment.py ${common/nominal/nominal world-frame} \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/noise-8mm-again
+python examples/raven/experiment.py ${common/nominal/nominal world-frame} \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:flow.samples_per_observation=2 \
+  --out runs/noise-8mm-k2

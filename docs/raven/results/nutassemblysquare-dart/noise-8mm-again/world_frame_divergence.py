@@ -1,0 +1,36 @@
+# The simulator-frame targets (m) and quaternions executed in the nominal and the moved-world-frame rollout of one
+# seed, step by step: the first chunk agrees to float32 round-off, then the closed loop (rendered frames) amplifies it.
+# Run with PYTHONPATH=examples/raven MUJOCO_GL=egl.
+"""Where do the nominal and moved-world-frame rollouts of one seed part? Executed (simulator-frame) actions per step."""
+import sys
+import numpy as np, torch
+from raven.eval.rollout import EvalSettings, load_policy_from_checkpoint, make_eval_env, _policy_cameras, run_episode
+from raven.sim.world_frame import WorldFrameWrapper
+
+ckpt, seed = sys.argv[1], int(sys.argv[2])
+torch.set_num_threads(1)
+policy = load_policy_from_checkpoint(ckpt)
+settings = EvalSettings(checkpoint=ckpt, task="NutAssemblySquare")
+cams = _policy_cameras(policy)
+logs = {}
+for name in ["nominal", "world"]:
+    env = make_eval_env(settings, cams)
+    rec = []
+    base_step = env.step
+    def step(action, _b=base_step, _r=rec, **kw):
+        _r.append(np.concatenate([np.r_[a["target_pos"], a["target_quat_wxyz"], np.ravel(a["gripper"])] for a in action.values()]))
+        return _b(action, **kw)
+    env.step = step
+    e = WorldFrameWrapper(env, rng=np.random.default_rng(0)) if name == "world" else env
+    r = run_episode(e, policy, seed, 320)
+    logs[name] = np.array(rec)
+    print(name, r.success, r.steps, flush=True)
+    env.close()
+a, b = logs["nominal"], logs["world"]
+n = min(len(a), len(b))
+d = np.abs(a[:n] - b[:n]).max(axis=1)
+for thr in [1e-7, 1e-6, 1e-5, 1e-4, 1e-3, 1e-2]:
+    idx = np.nonzero(d > thr)[0]
+    print(f"first step with |diff| > {thr:g}: {idx[0] if len(idx) else None}")
+print("diff at steps 0..16:", np.array2string(d[:17], precision=2))
+print("max diff first 8 steps (one chunk):", d[:8].max())
