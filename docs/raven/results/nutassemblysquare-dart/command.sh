@@ -57,3 +57,9 @@ python examples/raven/experiment.py ${common/nominal/nominal world-frame} \
 python examples/raven/experiment.py ${common/nominal/nominal world-frame} \
   --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:flow.samples_per_observation=2 \
   --out runs/noise-8mm-k2
+# and the first of them on 50 other seeds and executing 4 steps of each chunk (side by side):
+R=runs/noise-8mm-again/runs/raven-NutAssemblySquare-50demos
+python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 200000 --workers 1 \
+  --videos 1 --out $R/eval-NutAssemblySquare-nominal-seeds-200000
+python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 100000 --workers 1 \
+  --videos 1 --set model.n_action_steps=4 --out $R/eval-NutAssemblySquare-nominal-4-steps
