@@ -52,9 +52,9 @@ for n in noise-8mm-again noise-8mm-k2; do
 done
 # and both in a moved world frame (the experiment commands again with --conditions nominal world-frame: they resume,
 # only the new evaluations run, side by side):
-python examples/raven/experiment.py ${common/nominal/nominal world-frame} \
+python examples/raven/experiment.py $common --conditions nominal world-frame \
   --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/noise-8mm-again
-python examples/raven/experiment.py ${common/nominal/nominal world-frame} \
+python examples/raven/experiment.py $common --conditions nominal world-frame \
   --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:flow.samples_per_observation=2 \
   --out runs/noise-8mm-k2
 # and the first of them on 50 other seeds and executing 4 steps of each chunk (side by side):
