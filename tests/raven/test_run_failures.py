@@ -14,7 +14,7 @@ from raven.checkpoint import list_checkpoints
 from raven.config import preset
 from raven.data import SequenceDataset
 from raven.errors import NonFiniteLossError, RunMismatchError, UserError
-from raven.run_identity import RUN_FILE, config_fingerprint, dataset_fingerprint, decide_run
+from raven.run_identity import RUN_FILE, config_fingerprint, dataset_fingerprint, decide_run, write_run_record
 from raven.synthetic import write_synthetic_dataset
 from raven.train_guard import NonFiniteGuard
 from raven.training import train
@@ -86,6 +86,54 @@ def test_fingerprints_ignore_what_may_change_between_commands(dataset, tmp_path)
     assert config_fingerprint(a) == config_fingerprint(b) != config_fingerprint(c)
     fp = dataset_fingerprint(dataset)
     assert fp["episodes"] == 2 and fp == dataset_fingerprint(dataset)
+
+
+def _keyed_dataset(root: Path, seeds: list[int], *, steps: dict[int, int] | None = None) -> Path:
+    """Episodes keyed ``seed:<s>``, each generated from its own seed, written in the order of ``seeds``."""
+    import numpy as np
+
+    from raven.data import DatasetWriter, Episode
+    from raven.synthetic import make_episode
+
+    writer = DatasetWriter(root, {"task": "synthetic_reach", "control_freq": 20.0})
+    for s in seeds:
+        obs, act = make_episode(np.random.default_rng(s), steps=(steps or {}).get(s, 8), size=32)
+        writer.add_episode(Episode.from_steps(obs, act, metadata={"episode_key": f"seed:{s}"}))
+    return root
+
+
+def test_the_dataset_digest_is_what_it_holds_not_how_its_files_are_numbered(tmp_path):
+    first = dataset_fingerprint(_keyed_dataset(tmp_path / "a", [0, 1, 2]))
+    # the same demonstrations finished in another order (two collection workers): other file numbers, same digest
+    again = dataset_fingerprint(_keyed_dataset(tmp_path / "b", [2, 0, 1]))
+    assert json.loads((tmp_path / "b" / "meta.json").read_text())["episodes"][0]["key"] == "seed:2"
+    assert again["digest"] == first["digest"] and again["listing_digest"] != first["listing_digest"]
+    # another episode, a changed one (another length) or a missing one: another digest
+    assert dataset_fingerprint(_keyed_dataset(tmp_path / "c", [0, 1, 3]))["digest"] != first["digest"]
+    assert dataset_fingerprint(_keyed_dataset(tmp_path / "d", [0, 1, 2], steps={1: 9}))["digest"] != first["digest"]
+    assert dataset_fingerprint(_keyed_dataset(tmp_path / "e", [0, 1]))["digest"] != first["digest"]
+    # an episode file the index does not list counts too
+    (tmp_path / "b" / "episodes" / "episode_000007.h5").write_bytes(b"stray")
+    assert dataset_fingerprint(tmp_path / "b")["digest"] != first["digest"]
+
+
+def test_a_run_recorded_on_a_renumbered_copy_resumes_and_an_old_record_is_read_by_its_own_digest(tmp_path):
+    cfg = {"train": {}}
+    a = dataset_fingerprint(_keyed_dataset(tmp_path / "a", [0, 1, 2]))
+    b = dataset_fingerprint(_keyed_dataset(tmp_path / "b", [1, 2, 0]))
+    other = dataset_fingerprint(_keyed_dataset(tmp_path / "c", [0, 1, 5]))
+    run = tmp_path / "run"
+    run.mkdir()
+    write_run_record(run, cfg, a, step=4, status="running")
+    assert decide_run(run, cfg, b, steps=10, checkpoint_step=4).action == "resume"
+    with pytest.raises(RunMismatchError, match="the dataset changed"):
+        decide_run(run, cfg, other, steps=10, checkpoint_step=4)
+    # a record written before the keyed digest holds only the listing digest: compared with that
+    legacy = {"path": a["path"], "episodes": 3, "digest": a["listing_digest"]}
+    write_run_record(run, cfg, legacy, step=4, status="running")
+    assert decide_run(run, cfg, a, steps=10, checkpoint_step=4).action == "resume"
+    with pytest.raises(RunMismatchError, match="the dataset changed"):
+        decide_run(run, cfg, b, steps=10, checkpoint_step=4)  # renumbered: the old digest cannot tell
 
 
 class _PoisonedSet(SequenceDataset):

@@ -1,7 +1,7 @@
 """What a run directory was made from, and whether a new ``train.py`` command may resume it.
 
-A run directory ``runs/<name>/`` holds ``run.json``: a fingerprint of its dataset (the episode files'
-names and sizes, and ``meta.json``'s episode index), a hash of the config fields that define the run,
+A run directory ``runs/<name>/`` holds ``run.json``: a fingerprint of its dataset (each episode's key, step
+count and file size, independent of how the files are numbered: :func:`dataset_fingerprint`), a hash of the config fields that define the run,
 the run's status (``running`` / ``finished``) and its step count. When ``train.py`` meets an existing run
 directory, :func:`decide_run` compares:
 
@@ -33,6 +33,7 @@ from raven.errors import RunMismatchError, UserError
 __all__ = [
     "RUN_FILE",
     "RUN_MODES",
+    "DIGEST_SCHEME",
     "VOLATILE_FIELDS",
     "RunDecision",
     "check_train_config",
@@ -47,6 +48,8 @@ __all__ = [
 RUN_FILE = "run.json"
 #: ``auto``: resume an unchanged run, refuse a changed one; ``resume``: resume even if changed; ``new``: a new directory
 RUN_MODES = ("auto", "resume", "new")
+#: how :func:`dataset_fingerprint`'s ``digest`` is made (records without a ``scheme`` hold the older listing digest)
+DIGEST_SCHEME = "episode-keys-v2"
 #: config fields that do not define a run (changing them and re-running resumes it)
 VOLATILE_FIELDS = {
     "train": {"steps", "max_minutes", "resume", "progress", "device", "threads", "runs_dir", "run_name", "log_every", "val_every",
@@ -81,9 +84,20 @@ def _digest(obj: Any) -> str:
 
 
 def dataset_fingerprint(root: str | os.PathLike | None) -> dict[str, Any] | None:
-    """``{"path", "episodes", "digest"}`` of a dataset directory: the episode files' names and sizes and
-    ``meta.json``'s index (file, steps) feed the digest; the path is recorded but not compared (a dataset
-    moved elsewhere is the same dataset, another one with the same folder name is not). ``None`` for no path."""
+    """``{"path", "episodes", "scheme", "digest", "listing_digest"}`` of a dataset directory, ``None`` for no path.
+
+    ``digest`` (``scheme`` :data:`DIGEST_SCHEME`) identifies what the dataset holds, not how its files are
+    numbered: one entry per episode of ``meta.json``'s index, keyed by its ``episode_key`` (``"seed:12"``,
+    falling back to the file name for an episode without one), with its step count and file size, sorted by
+    key; plus the name and size of every episode file the index does not list. The same demonstrations
+    collected again with another number of workers (so finished, and numbered, in another order) give the
+    same digest; another episode, a changed one or a missing one gives another.
+
+    ``listing_digest`` is the digest of the records written before the keyed scheme (file names and sizes in
+    file order, and the index): :func:`decide_run` compares it with a record that has no ``scheme``. The path
+    is recorded but not compared (a dataset moved elsewhere is the same dataset, another one with the same
+    folder name is not).
+    """
     if root is None:
         return None
     root = Path(root)
@@ -91,10 +105,17 @@ def dataset_fingerprint(root: str | os.PathLike | None) -> dict[str, Any] | None
     listing = [(f.name, f.stat().st_size) for f in files]
     try:
         meta = json.loads((root / "meta.json").read_text(encoding="utf-8"))
-        index = [(e.get("file"), e.get("num_steps")) for e in meta.get("episodes", [])]
+        entries = [e for e in meta.get("episodes", []) if isinstance(e, Mapping)]
     except (OSError, ValueError):
-        index = None
-    return {"path": str(root.resolve()), "episodes": len(listing), "digest": _digest([listing, index])}
+        entries = None
+    index = None if entries is None else [(e.get("file"), e.get("num_steps")) for e in entries]
+    sizes = {f"episodes/{name}": size for name, size in listing}
+    indexed = {e.get("file") for e in entries or []}
+    keyed = sorted(((str(e.get("key") or e.get("file")), e.get("num_steps"), sizes.get(str(e.get("file"))))
+                    for e in entries or []), key=lambda entry: entry[0])
+    unindexed = [(name, size) for name, size in listing if f"episodes/{name}" not in indexed]
+    return {"path": str(root.resolve()), "episodes": len(listing), "scheme": DIGEST_SCHEME,
+            "digest": _digest([DIGEST_SCHEME, keyed, unindexed]), "listing_digest": _digest([listing, index])}
 
 
 def config_fingerprint(config_dict: Mapping[str, Any]) -> str:
@@ -107,6 +128,16 @@ def config_fingerprint(config_dict: Mapping[str, Any]) -> str:
     for name in ("cameras", "camera_models", "robots", "gripper_dims"):
         d.get("model", {}).pop(name, None)
     return _digest(d)
+
+
+def _same_dataset(recorded: Mapping[str, Any], current: Mapping[str, Any]) -> bool:
+    """Whether a run record's dataset fingerprint and the current one describe the same dataset: by the keyed
+    digest where the record has it, by the older listing digest for a record written before it."""
+    if recorded.get("scheme") == current.get("scheme"):
+        return recorded.get("digest") == current.get("digest")
+    if recorded.get("scheme") is None:
+        return recorded.get("digest") == current.get("listing_digest")
+    return False  # a scheme this version does not know: not assumed equal
 
 
 def _changed_fields(old: Mapping[str, Any], new: Mapping[str, Any]) -> list[str]:
@@ -191,7 +222,7 @@ def decide_run(run_dir: str | os.PathLike, config_dict: Mapping[str, Any], datas
                            f"(no {RUN_FILE}: its dataset and config were not recorded, they are from now on)")
     else:
         old_ds = record.get("dataset")
-        if dataset is not None and old_ds is not None and old_ds.get("digest") != dataset.get("digest"):
+        if dataset is not None and old_ds is not None and not _same_dataset(old_ds, dataset):
             problems.append(f"the dataset changed: the run was trained on {old_ds.get('path')} ({old_ds.get('episodes')} "
                             f"episode files), this command gives {dataset.get('path')} ({dataset.get('episodes')})")
         if record.get("config_digest") != config_fingerprint(config_dict):
