@@ -102,6 +102,41 @@ def test_object_lifted_tracks_the_task_object(task):
     finally:
         env.close()
 
+@pytest.mark.parametrize("task", ["Stack", "NutAssemblySquare"])
+def test_object_goal_offset_is_the_object_pose_seen_from_its_goal(task):
+    env = make(task, render=False, seed=0)
+    try:
+        env.reset(seed=0)
+        model, data = env.sim.model, env.sim.data
+        goal = model.body_name2id(env.spec.goal_body(env.env))
+        goal_pos, goal_rot = data.body_xpos[goal].copy(), data.body_xmat[goal].reshape(3, 3).copy()
+        body = env.spec.object_body(env.env)
+        joint = model.joint_id2name(model.body_jntadr[model.body_name2id(body)])
+        # put the object 2 cm along the goal's x, 1 cm against its y, 5 cm above it, turned 0.3 rad about its z
+        offset, yaw = np.array([0.02, -0.01, 0.05]), 0.3
+        goal_yaw = np.arctan2(goal_rot[1, 0], goal_rot[0, 0])  # both goals stand upright
+        qpos = data.get_joint_qpos(joint).copy()
+        qpos[:3] = goal_pos + goal_rot @ offset
+        half = (goal_yaw + yaw) / 2
+        qpos[3:] = [np.cos(half), 0.0, 0.0, np.sin(half)]  # MuJoCo's quaternion: w, x, y, z
+        data.set_joint_qpos(joint, qpos)
+        env.sim.forward()
+        measured = env.object_goal_offset()
+        np.testing.assert_allclose(measured["offset_m"], offset, atol=2e-6)
+        assert measured["yaw_rad"] == pytest.approx(yaw, abs=2e-6)
+        qpos[3:] = [np.cos(goal_yaw / 2 - 1.5), 0.0, 0.0, np.sin(goal_yaw / 2 - 1.5)]  # -3 rad: wrapped, not -3 + 2 pi
+        data.set_joint_qpos(joint, qpos)
+        env.sim.forward()
+        assert env.object_goal_offset()["yaw_rad"] == pytest.approx(-3.0, abs=2e-6)
+    finally:
+        env.close()
+
+
+def test_tasks_without_a_goal_body_have_no_goal_offset(lift_fast):
+    lift_fast.reset(seed=0)
+    assert lift_fast.spec.goal_body is None and lift_fast.object_goal_offset() is None
+
+
 def test_seeded_reset_is_reproducible(lift_fast):
     def cube():
         return np.array(lift_fast.sim.data.body_xpos[lift_fast.env.cube_body_id])

@@ -242,3 +242,20 @@ def test_episode_records_the_viewpoint_its_perturber_drew_from_the_seed():
     assert result.extra["viewpoint"] == pytest.approx({"yaw_deg": math.degrees(yaw), "pitch_deg": math.degrees(pitch)})
     nominal = run_episode(_StillEnv(), _StillPolicy(), seed=100014, max_steps=2)
     assert "viewpoint" not in nominal.extra and nominal.steps == 2
+
+
+def test_episode_records_where_the_object_ended_seen_from_its_goal():
+    from raven.eval.rollout import run_episode
+
+    class _GoalEnv(_StillEnv):
+        def object_goal_offset(self):
+            return {"offset_m": [0.01, -0.02, 0.03], "yaw_rad": 0.4}
+
+    class _NoGoalEnv(_StillEnv):
+        def object_goal_offset(self):
+            return None
+
+    result = run_episode(_GoalEnv(), _StillPolicy(), seed=3, max_steps=2)
+    assert result.extra["object_to_goal"] == {"offset_m": [0.01, -0.02, 0.03], "yaw_rad": 0.4}
+    assert "object_to_goal" not in run_episode(_NoGoalEnv(), _StillPolicy(), seed=3, max_steps=2).extra
+    assert "object_to_goal" not in run_episode(_StillEnv(), _StillPolicy(), seed=3, max_steps=2).extra

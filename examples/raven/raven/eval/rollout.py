@@ -173,6 +173,9 @@ def run_episode(
     if moved is not None:
         yaw, pitch = moved
         extra["viewpoint"] = {"yaw_deg": float(np.rad2deg(yaw)), "pitch_deg": float(np.rad2deg(pitch))}
+    goal = env.object_goal_offset() if hasattr(env, "object_goal_offset") else None
+    if goal is not None:  # where the object ended, seen from its goal: how far a failed placing missed
+        extra["object_to_goal"] = goal
     sim = getattr(env, "sim", None)
     if sim is not None and hasattr(sim, "get_state"):  # a digest of the whole final state: reproducibility checks
         import hashlib

@@ -414,6 +414,23 @@ class RavenSimEnv:
         height = self._object_height()
         return height is not None and height - start >= threshold
 
+    def object_goal_offset(self) -> dict[str, Any] | None:
+        """Where the task's object is, seen from its goal (:attr:`TaskSpec.goal_body`): ``{"offset_m": [x, y, z],
+        "yaw_rad": a}``, the object body's position in the goal body's frame (metres) and the angle about the goal's
+        z axis from the goal's x axis to the object's (wrapped to [-pi, pi)). Both are independent of the world
+        frame. ``None`` for a task without a goal body. For NutAssemblySquare the nut is over the peg when ``x`` and
+        ``y`` are near 0 and square with it when ``yaw_rad`` is near a multiple of pi / 2; for Stack ``z`` is the
+        height of cube A's centre above cube B's."""
+        if self.spec.goal_body is None or self.spec.object_body is None:
+            return None
+        data, model = self.env.sim.data, self.env.sim.model
+        obj, goal = (model.body_name2id(name) for name in (self.spec.object_body(self.env), self.spec.goal_body(self.env)))
+        goal_rot = np.asarray(data.body_xmat[goal], dtype=np.float64).reshape(3, 3)
+        offset = goal_rot.T @ (np.asarray(data.body_xpos[obj], dtype=np.float64) - np.asarray(data.body_xpos[goal]))
+        x_axis = goal_rot.T @ np.asarray(data.body_xmat[obj], dtype=np.float64).reshape(3, 3)[:, 0]
+        yaw = (float(np.arctan2(x_axis[1], x_axis[0])) + np.pi) % (2 * np.pi) - np.pi
+        return {"offset_m": [round(float(v), 6) for v in offset], "yaw_rad": round(yaw, 6)}
+
     def command(self, action: dict[str, dict[str, Any]]) -> np.ndarray:
         """The robosuite action vector that drives every arm toward its absolute target this step."""
         if not isinstance(action, dict):

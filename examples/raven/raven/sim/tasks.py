@@ -34,6 +34,9 @@ class TaskSpec:
         env_kwargs: extra ``robosuite.make`` arguments.
         object_body: the robosuite environment -> name of the body of the object the task manipulates (the cube,
             cube A, the can, the nut, the pot); :meth:`raven.sim.env.RavenSimEnv.object_lifted` tracks its height.
+        goal_body: the robosuite environment -> name of the body the object is to end up on (Stack: cube B;
+            NutAssemblySquare: the square peg), ``None`` where the goal is no body (Lift, PickPlaceCan's bin region,
+            TwoArmLift); :meth:`raven.sim.env.RavenSimEnv.object_goal_offset` measures the object's pose from it.
     """
 
     name: str
@@ -45,6 +48,7 @@ class TaskSpec:
     benchmark_horizon: int | None = None
     env_kwargs: dict[str, Any] = field(default_factory=dict)
     object_body: Callable[[Any], str] | None = field(default=None, compare=False)
+    goal_body: Callable[[Any], str] | None = field(default=None, compare=False)
 
 
 _SINGLE = ("agentview", "robot0_eye_in_hand")
@@ -56,12 +60,13 @@ TASKS: dict[str, TaskSpec] = {
         TaskSpec("Lift", "Lift", 1, _SINGLE, horizon=120, expert_steps=41, benchmark_horizon=400,
                  object_body=lambda e: e.cube.root_body),
         TaskSpec("Stack", "Stack", 1, _SINGLE, horizon=200, expert_steps=85, benchmark_horizon=400,
-                 object_body=lambda e: e.cubeA.root_body),
+                 object_body=lambda e: e.cubeA.root_body, goal_body=lambda e: e.cubeB.root_body),
         TaskSpec("PickPlaceCan", "PickPlaceCan", 1, _SINGLE, horizon=350, expert_steps=166, benchmark_horizon=400,
                  object_body=lambda e: e.objects[e.object_id].root_body),
         TaskSpec("NutAssemblySquare", "NutAssemblySquare", 1, _SINGLE, horizon=320, expert_steps=141,
                  benchmark_horizon=400,
-                 object_body=lambda e: e.nuts[e.nut_id].root_body),
+                 object_body=lambda e: e.nuts[e.nut_id].root_body,
+                 goal_body=lambda e: "peg1" if e.nut_id == 0 else "peg2"),
         TaskSpec("TwoArmLift", "TwoArmLift", 2, _TWO, horizon=150, expert_steps=62, object_body=lambda e: e.pot.root_body),
     )
 }
