@@ -63,3 +63,11 @@ python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episode
   --videos 1 --out $R/eval-NutAssemblySquare-nominal-seeds-200000
 python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 100000 --workers 1 \
   --videos 1 --set model.n_action_steps=4 --out $R/eval-NutAssemblySquare-nominal-4-steps
+# 2026-12-24 (commit 6f77d60, the two evaluations side by side): both checkpoints re-planned every 2 steps with
+# temporal ensembling (docs/raven/learning_speed.rst, "Re-planning with temporal ensembling"), the same 50 seeds:
+for n in noise-8mm-again noise-8mm-k2; do
+  R=runs/$n/runs/raven-NutAssemblySquare-50demos
+  python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 100000 --workers 1 \
+    --videos 1 --set model.chunk_blending=ensemble --set model.n_action_steps=2 \
+    --out $R/eval-NutAssemblySquare-nominal-ensemble-n2
+done
