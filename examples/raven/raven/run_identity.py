@@ -1,9 +1,9 @@
 """What a run directory was made from, and whether a new ``train.py`` command may resume it.
 
 A run directory ``runs/<name>/`` holds ``run.json``: a fingerprint of its dataset (each episode's key, step
-count and file size, independent of how the files are numbered: :func:`dataset_fingerprint`), a hash of the config fields that define the run,
-the run's status (``running`` / ``finished``) and its step count. When ``train.py`` meets an existing run
-directory, :func:`decide_run` compares:
+count and file size, independent of how the files are numbered: :func:`dataset_fingerprint`), a hash of
+the config fields that define the run, the run's status (``running`` / ``finished``) and its step count.
+When ``train.py`` meets an existing run directory, :func:`decide_run` compares:
 
 - nothing there, or no checkpoint yet: a new run (said on one line);
 - same dataset and config, not finished: resume from the newest checkpoint (said on one line);

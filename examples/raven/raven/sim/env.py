@@ -424,7 +424,8 @@ class RavenSimEnv:
         if self.spec.goal_body is None or self.spec.object_body is None:
             return None
         data, model = self.env.sim.data, self.env.sim.model
-        obj, goal = (model.body_name2id(name) for name in (self.spec.object_body(self.env), self.spec.goal_body(self.env)))
+        obj = model.body_name2id(self.spec.object_body(self.env))
+        goal = model.body_name2id(self.spec.goal_body(self.env))
         goal_rot = np.asarray(data.body_xmat[goal], dtype=np.float64).reshape(3, 3)
         offset = goal_rot.T @ (np.asarray(data.body_xpos[obj], dtype=np.float64) - np.asarray(data.body_xpos[goal]))
         x_axis = goal_rot.T @ np.asarray(data.body_xmat[obj], dtype=np.float64).reshape(3, 3)[:, 0]
