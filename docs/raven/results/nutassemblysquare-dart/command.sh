@@ -71,3 +71,15 @@ for n in noise-8mm-again noise-8mm-k2; do
     --videos 1 --set model.chunk_blending=ensemble --set model.n_action_steps=2 \
     --out $R/eval-NutAssemblySquare-nominal-ensemble-n2
 done
+# noise-8mm-2threads/ (2026-12-24, commit 4ed470c): the 8 mm command as it is (k = 4) as ONE training on both cores
+# (two threads, nothing else running; 15676 steps in 45 minutes against 9556 for one thread beside another training),
+# on the demonstrations of runs/data-n8/; evaluated with two workers, then in a moved world frame and on 50 other
+# seeds (those two side by side, one worker each):
+mkdir -p runs/noise-8mm-2threads && ln -sfn ../data-n8 runs/noise-8mm-2threads/data
+OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/noise-8mm-2threads
+python examples/raven/experiment.py $common --conditions nominal world-frame \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/noise-8mm-2threads
+R=runs/noise-8mm-2threads/runs/raven-NutAssemblySquare-50demos
+python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 200000 --workers 1 \
+  --videos 1 --out $R/eval-NutAssemblySquare-nominal-seeds-200000
