@@ -83,3 +83,9 @@ python examples/raven/experiment.py $common --conditions nominal world-frame \
 R=runs/noise-8mm-2threads/runs/raven-NutAssemblySquare-50demos
 python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 200000 --workers 1 \
   --videos 1 --out $R/eval-NutAssemblySquare-nominal-seeds-200000
+# noise-8mm-2threads-seed1/: the same, a second training seed (train.seed=1, which also draws other validation
+# episodes); the machine's steal time was about 17% during it, so it reached 14248 steps:
+mkdir -p runs/noise-8mm-2threads-seed1 && ln -sfn ../data-n8 runs/noise-8mm-2threads-seed1/data
+OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:train.seed=1 \
+  --out runs/noise-8mm-2threads-seed1
