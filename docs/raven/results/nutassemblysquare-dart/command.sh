@@ -89,3 +89,6 @@ mkdir -p runs/noise-8mm-2threads-seed1 && ln -sfn ../data-n8 runs/noise-8mm-2thr
 OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 \
   --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:train.seed=1 \
   --out runs/noise-8mm-2threads-seed1
+python examples/raven/experiment.py $common --conditions nominal world-frame \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:train.seed=1 \
+  --out runs/noise-8mm-2threads-seed1
