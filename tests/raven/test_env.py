@@ -102,6 +102,7 @@ def test_object_lifted_tracks_the_task_object(task):
     finally:
         env.close()
 
+
 @pytest.mark.parametrize("task", ["Stack", "NutAssemblySquare"])
 def test_object_goal_offset_is_the_object_pose_seen_from_its_goal(task):
     env = make(task, render=False, seed=0)

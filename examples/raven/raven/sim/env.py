@@ -423,13 +423,14 @@ class RavenSimEnv:
         height of cube A's centre above cube B's."""
         if self.spec.goal_body is None or self.spec.object_body is None:
             return None
+        from raven.sim.experts import wrap, yaw_of  # experts imports this module
+
         data, model = self.env.sim.data, self.env.sim.model
         obj = model.body_name2id(self.spec.object_body(self.env))
         goal = model.body_name2id(self.spec.goal_body(self.env))
         goal_rot = np.asarray(data.body_xmat[goal], dtype=np.float64).reshape(3, 3)
         offset = goal_rot.T @ (np.asarray(data.body_xpos[obj], dtype=np.float64) - np.asarray(data.body_xpos[goal]))
-        x_axis = goal_rot.T @ np.asarray(data.body_xmat[obj], dtype=np.float64).reshape(3, 3)[:, 0]
-        yaw = (float(np.arctan2(x_axis[1], x_axis[0])) + np.pi) % (2 * np.pi) - np.pi
+        yaw = wrap(yaw_of(goal_rot.T @ np.asarray(data.body_xmat[obj], dtype=np.float64).reshape(3, 3)), 2 * np.pi)
         return {"offset_m": [round(float(v), 6) for v in offset], "yaw_rad": round(yaw, 6)}
 
     def command(self, action: dict[str, dict[str, Any]]) -> np.ndarray:
