@@ -56,6 +56,7 @@ from raven.atomic import atomic_write_text  # noqa: E402
 from raven.config import preset as preset_config  # noqa: E402
 from raven.eval.stats import SuccessRate  # noqa: E402
 from raven.run_identity import read_run_record  # noqa: E402
+from raven.sim.tasks import eval_horizon, get_task  # noqa: E402
 
 CONDITIONS = ("nominal", "viewpoint", "world-frame")
 
@@ -204,9 +205,38 @@ class Experiment:
         cmd += self.policy_overrides.get(policy, [])
         self._run(f"train-{name}", cmd)
 
+    def eval_dir(self, run_dir: Path, cell: Cell) -> Path:
+        """Where ``cell``'s evaluation of the training at ``run_dir`` goes: ``eval-{task}-{condition}``, and
+        ``eval-{task}-{condition}-{N}-steps`` when ``--eval-max-steps`` sets the step limit ``N``, so that an
+        evaluation at another limit never stands in for this one."""
+        limit = eval_horizon(cell.task, self.args.eval_max_steps)
+        name = f"eval-{cell.task}-{cell.condition}"
+        return run_dir / (name if limit is None else f"{name}-{limit}-steps")
+
+    def check_reused_eval(self, out: Path, cell: Cell) -> None:
+        """Raise ``ValueError`` when the evaluation already at ``out`` was run with other settings than this
+        invocation asks for (episodes, first seed, step limit, image size, perturbation); a resumed experiment
+        reuses an evaluation only when it is the one it would run."""
+        a = self.args
+        settings = json.loads((out / "result.json").read_text()).get("settings", {})
+        horizon = get_task(cell.task).horizon
+        expected = {"episodes": a.eval_episodes, "base_seed": a.eval_seed,
+                    "max_steps": eval_horizon(cell.task, a.eval_max_steps) or horizon, "height": a.height,
+                    "width": a.width, "viewpoint": cell.condition == "viewpoint",
+                    "world_frame": cell.condition == "world-frame"}
+        recorded = {k: settings[k] for k in expected if k in settings}
+        if "max_steps" in recorded:
+            recorded["max_steps"] = recorded["max_steps"] or horizon
+        differ = [f"{k}={recorded[k]!r} (asked for {expected[k]!r})" for k in recorded if recorded[k] != expected[k]]
+        if differ:
+            raise ValueError(f"{out / 'result.json'} was evaluated with {', '.join(differ)}: evaluate into another "
+                             f"--out, or remove {out} to evaluate again")
+
     def evaluate(self, run_dir: Path, cell: Cell) -> None:
-        out = run_dir / f"eval-{cell.task}-{cell.condition}"
-        if not (out / "result.json").exists():
+        out = self.eval_dir(run_dir, cell)
+        if (out / "result.json").exists():
+            self.check_reused_eval(out, cell)
+        else:
             cmd = [sys.executable, str(HERE / "eval.py"), "--checkpoint", str(run_dir), "--task", cell.task,
                    "--episodes", str(self.args.eval_episodes), "--workers", str(self.eval_workers), "--out", str(out),
                    "--videos", str(self.args.videos), "--seed", str(self.args.eval_seed), "--no-progress",
@@ -520,8 +550,6 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
         except ValueError as exc:
             p.error(str(exc))
     if args.eval_max_steps is not None:
-        from raven.sim.tasks import eval_horizon
-
         try:
             eval_horizon(args.tasks[0], args.eval_max_steps)
         except ValueError as exc:

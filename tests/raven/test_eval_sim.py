@@ -287,6 +287,49 @@ def test_experiment_gives_each_policy_the_same_minutes_and_reports_the_steps_rea
     assert {(t["policy"], t["steps"]) for t in trained} == {("raven", 5200), ("bc", 4900)}
 
 
+def test_experiment_reuses_an_evaluation_only_when_it_is_the_one_it_would_run(tmp_path, monkeypatch):
+    """A step limit from --eval-max-steps gets its own evaluation directory (an evaluation at the task's horizon
+    does not stand in for it), and an evaluation already there made with other settings is refused, naming them."""
+    sys.path.insert(0, str(ROOT / "examples" / "raven"))
+    import experiment  # examples/raven/experiment.py
+
+    def result(out: Path, **settings) -> None:
+        out.mkdir(parents=True)
+        base = {"episodes": 50, "base_seed": 100000, "max_steps": None, "height": 84, "width": 84,
+                "viewpoint": False, "world_frame": False}
+        (out / "result.json").write_text(json.dumps({"settings": {**base, **settings},
+                                                     "episodes": [{"seed": 100000, "success": True}]}))
+
+    run_dir = tmp_path / "runs" / "raven-NutAssemblySquare-2demos"
+    cell = experiment.Cell("NutAssemblySquare", 2, "raven", "nominal")
+    result(run_dir / "eval-NutAssemblySquare-nominal")  # at the task's horizon, 320 steps
+    commands: dict[str, list[str]] = {}
+
+    def fake_eval(name: str, cmd: list[str]) -> None:
+        commands[name] = cmd
+        result(Path(cmd[cmd.index("--out") + 1]), max_steps=400)
+
+    for argv, directory in (([], "eval-NutAssemblySquare-nominal"),
+                            (["--eval-max-steps", "benchmark"], "eval-NutAssemblySquare-nominal-400-steps")):
+        exp = experiment.Experiment(experiment.parse_args(["--tasks", "NutAssemblySquare", "--eval-episodes", "50",
+                                                           "--out", str(tmp_path), *argv]))
+        assert exp.eval_dir(run_dir, cell) == run_dir / directory
+        monkeypatch.setattr(exp, "_run", fake_eval)
+        monkeypatch.setattr(exp, "write", lambda: None)
+        exp.evaluate(run_dir, cell)
+    assert list(commands) == ["eval-raven-NutAssemblySquare-2demos-nominal"]  # only the 400-step one ran
+    cmd = commands["eval-raven-NutAssemblySquare-2demos-nominal"]
+    assert cmd[cmd.index("--max-steps") + 1] == "benchmark"
+
+    exp = experiment.Experiment(experiment.parse_args(["--tasks", "NutAssemblySquare", "--eval-episodes", "20",
+                                                       "--eval-max-steps", "400", "--out", str(tmp_path)]))
+    with pytest.raises(ValueError, match=r"evaluated with episodes=50 \(asked for 20\)"):
+        exp.evaluate(run_dir, cell)
+    with pytest.raises(ValueError, match=r"max_steps=320 \(asked for 400\).*--out"):
+        exp.check_reused_eval(run_dir / "eval-NutAssemblySquare-nominal",
+                              experiment.Cell("NutAssemblySquare", 2, "raven", "nominal"))
+
+
 @pytest.mark.parametrize("argv, message", [
     (["--train-minutes", "0"], "--train-minutes: expected a positive number of minutes"),
     (["--train-minutes", "nan"], "--train-minutes: expected a positive number of minutes"),

@@ -22,15 +22,11 @@ import numpy as np
 import torch
 
 from geotok.groups import matrix_to_quat_wxyz
+from raven.sim.planar import rot_z
 
 __all__ = ["render", "make_episode", "write_synthetic_dataset"]
 
 IMAGE_SIZE = 84
-
-
-def _rot_z(a: float) -> np.ndarray:
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
 def _look_at(eye: np.ndarray, target: np.ndarray, up=(0.0, 0.0, 1.0)) -> np.ndarray:
@@ -128,7 +124,7 @@ def make_episode(rng: np.random.Generator, *, num_arms: int = 1, steps: int = 30
     down = np.diag([1.0, -1.0, -1.0])  # gripper frame: z pointing down at the table
     observations, actions = [], []
     for _ in range(steps):
-        R = [down @ _rot_z(-y) for y in yaw]
+        R = [down @ rot_z(-y) for y in yaw]
         cube_spheres = [(to_w(c), 0.04, (0.85, 0.1, 0.1)) for c in cubes]
         spheres = cube_spheres + [(to_w(p), 0.02, (0.1, 0.2, 0.9)) for p in pos]
         cams = {}
@@ -136,7 +132,7 @@ def make_episode(rng: np.random.Generator, *, num_arms: int = 1, steps: int = 30
         cams["agentview"] = agent_w
         # wrist camera: 10 cm behind and above the gripper, looking along its z
         wrist = np.eye(4)
-        wrist[:3, :3] = R[0] @ _rot_z(np.pi / 2)
+        wrist[:3, :3] = R[0] @ rot_z(np.pi / 2)
         wrist[:3, 3] = pos[0] + R[0] @ np.array([0.0, 0.0, -0.12])
         cams["wrist"] = world @ wrist
         obs = {"cameras": {}, "robots": {}}
@@ -163,7 +159,7 @@ def make_episode(rng: np.random.Generator, *, num_arms: int = 1, steps: int = 30
             yaw[i] = yaw[i] + dyaw
             if np.linalg.norm(goal - pos[i]) < 0.01:
                 grip[i] = 1.0
-            Rw = world[:3, :3] @ (down @ _rot_z(-yaw[i]))
+            Rw = world[:3, :3] @ (down @ rot_z(-yaw[i]))
             act[n] = {"target_pos": to_w(pos[i]), "target_quat_wxyz": _quat_wxyz(Rw), "gripper": np.array([grip[i]])}
         observations.append(obs)
         actions.append(act)

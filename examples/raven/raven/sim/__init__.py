@@ -4,6 +4,7 @@
 - :mod:`raven.sim.env`      :class:`RavenSimEnv`: observations and absolute end-effector actions (DESIGN.md contract)
 - :mod:`raven.sim.tasks`    per-task defaults (cameras, step limits)
 - :mod:`raven.sim.experts`  scripted experts from privileged sim state
+- :mod:`raven.sim.planar`   angles in the table's plane (rotation about z, heading, wrapping)
 - :mod:`raven.sim.collect`  parallel, resumable collection of successful expert episodes
 - :mod:`raven.sim.replay`   replay of recorded robosuite demonstrations: re-rendered cameras, absolute targets
 - :mod:`raven.sim.viewpoint`, :mod:`raven.sim.world_frame`  evaluation perturbations (camera viewpoint, world frame)

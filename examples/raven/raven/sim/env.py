@@ -47,6 +47,7 @@ import torch
 
 from geotok.groups import matrix_to_quat_wxyz, quat_wxyz_to_matrix, so3_log
 from raven.sim import cameras as _cam
+from raven.sim.planar import wrap, yaw_of
 
 __all__ = ["CONTROL_MODES", "RavenSimEnv", "make"]
 
@@ -423,8 +424,6 @@ class RavenSimEnv:
         height of cube A's centre above cube B's."""
         if self.spec.goal_body is None or self.spec.object_body is None:
             return None
-        from raven.sim.experts import wrap, yaw_of  # experts imports this module
-
         data, model = self.env.sim.data, self.env.sim.model
         obj = model.body_name2id(self.spec.object_body(self.env))
         goal = model.body_name2id(self.spec.goal_body(self.env))

@@ -29,6 +29,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from geotok.groups import matrix_to_quat_wxyz
 from raven.sim.action_noise import ActionNoise
 from raven.sim.env import RavenSimEnv
+from raven.sim.planar import rot_z, wrap, yaw_of
 
 __all__ = [
     "EXPERTS",
@@ -45,22 +46,6 @@ __all__ = [
 
 OPEN, CLOSED = -1.0, 1.0
 Pose = tuple[np.ndarray, np.ndarray]  # (pos (3,), R (3, 3)), world frame
-
-
-def rot_z(angle: float) -> np.ndarray:
-    """Rotation by ``angle`` (rad) about the world z axis, (3, 3)."""
-    c, s = np.cos(angle), np.sin(angle)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
-def yaw_of(R: np.ndarray) -> float:
-    """Heading (rad) of the x axis of a rotation, projected on the world xy plane."""
-    return float(np.arctan2(R[1, 0], R[0, 0]))
-
-
-def wrap(angle: float, period: float) -> float:
-    """Wrap an angle into ``[-period / 2, period / 2)``."""
-    return float((angle + period / 2.0) % period - period / 2.0)
 
 
 @dataclass
