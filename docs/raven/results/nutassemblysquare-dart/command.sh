@@ -92,3 +92,11 @@ OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 \
 python examples/raven/experiment.py $common --conditions nominal world-frame \
   --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:train.seed=1 \
   --out runs/noise-8mm-2threads-seed1
+# 2026-12-24 (commit a0f7c48, the two evaluations side by side, one worker each): both two-thread checkpoints at the
+# benchmark's step limit (400, Diffusion Policy's and robomimic's for Square; the task's own horizon is 320), the same
+# 50 seeds; the first 320 steps of every episode are those of the 320-step evaluation (no episode solved there fails):
+for n in noise-8mm-2threads noise-8mm-2threads-seed1; do
+  R=runs/$n/runs/raven-NutAssemblySquare-50demos
+  python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 100000 --workers 1 \
+    --videos 1 --max-steps benchmark --out $R/eval-NutAssemblySquare-nominal-400-steps
+done
