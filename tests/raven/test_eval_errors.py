@@ -10,7 +10,7 @@ from types import SimpleNamespace
 import pytest
 
 from raven.errors import DatasetError, UserError, WorkerError
-from raven.eval.rollout import EvalSettings, _policy_cameras, evaluate
+from raven.eval.rollout import EvalSettings, evaluate, policy_cameras
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -20,9 +20,9 @@ def test_policy_cameras_come_from_the_model_config():
 
     cfg = preset("cpu-small")
     cfg.model.cameras = ("agentview", "robot0_eye_in_hand")
-    assert _policy_cameras(SimpleNamespace(config=cfg)) == ["agentview", "robot0_eye_in_hand"]
+    assert policy_cameras(SimpleNamespace(config=cfg)) == ["agentview", "robot0_eye_in_hand"]
     cfg.model.cameras = ()
-    assert _policy_cameras(SimpleNamespace(config=cfg)) is None
+    assert policy_cameras(SimpleNamespace(config=cfg)) is None
 
 
 def failing_loader(path: str, device: str = "cpu"):

@@ -25,7 +25,8 @@ import numpy as np
 from raven.errors import UserError, WorkerError, WorkerUserError
 from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
 
-__all__ = ["EvalSettings", "EpisodeResult", "run_episode", "evaluate", "load_policy_from_checkpoint"]
+__all__ = ["EvalSettings", "EpisodeResult", "run_episode", "evaluate", "load_policy_from_checkpoint", "make_eval_env",
+           "policy_cameras"]
 
 
 @dataclass
@@ -108,7 +109,9 @@ def make_eval_env(settings: EvalSettings, cameras: list[str] | None) -> Any:
     return make(settings.task, robots=settings.robots, cameras=cameras, height=settings.height, width=settings.width, render=True)
 
 
-def _policy_cameras(policy: Any) -> list[str] | None:
+def policy_cameras(policy: Any) -> list[str] | None:
+    """The cameras ``policy`` was trained on (its ``config.model.cameras``), or ``None`` when it names none (then
+    the task's default cameras are rendered)."""
     config = getattr(policy, "config", None)
     names = getattr(getattr(config, "model", None), "cameras", None)
     return list(names) if names else None
@@ -211,7 +214,7 @@ def _worker(settings: EvalSettings, indices: list[int], results: Any) -> None:
             policy = loader(settings.checkpoint, device=settings.device, overrides=tuple(settings.overrides))
         else:
             policy = loader(settings.checkpoint, device=settings.device)
-        cameras = settings.cameras or _policy_cameras(policy)
+        cameras = settings.cameras or policy_cameras(policy)
         make_env = _resolve(settings.env_factory)
         world_rng = np.random.default_rng(settings.base_seed + indices[0] if indices else 0)
 
