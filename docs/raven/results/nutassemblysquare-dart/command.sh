@@ -100,3 +100,19 @@ for n in noise-8mm-2threads noise-8mm-2threads-seed1; do
   python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 100000 --workers 1 \
     --videos 1 --max-steps benchmark --out $R/eval-NutAssemblySquare-nominal-400-steps
 done
+# noise-8mm-2threads-seed2/ (2026-12-24, commit 31877db): the two-thread command with a third training seed (train.seed=2;
+# alone on both cores, no steal time measured, 0.22 s per step that day: 12199 steps), its evaluations beside the test
+# suite, then at the benchmark's 400 steps (two workers):
+mkdir -p runs/noise-8mm-2threads-seed2 && ln -sfn ../data-n8 runs/noise-8mm-2threads-seed2/data
+OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 --conditions nominal world-frame \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:train.seed=2 \
+  --out runs/noise-8mm-2threads-seed2
+R=runs/noise-8mm-2threads-seed2/runs/raven-NutAssemblySquare-50demos
+python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 50 --seed 100000 --workers 2 \
+  --videos 1 --max-steps benchmark --out $R/eval-NutAssemblySquare-nominal-400-steps
+# seed 100005 of it alone, one worker, at one and at two OpenMP threads (solved at step 143 both times, as in the
+# 320-step evaluation; the 400-step evaluation above did not solve it):
+for t in 1 2; do
+  OMP_NUM_THREADS=$t python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 1 --seed 100005 \
+    --workers 1 --videos 0 --max-steps 400 --out /tmp/s5-omp$t
+done
