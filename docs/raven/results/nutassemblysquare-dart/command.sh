@@ -116,3 +116,15 @@ for t in 1 2; do
   OMP_NUM_THREADS=$t python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 1 --seed 100005 \
     --workers 1 --videos 0 --max-steps 400 --out /tmp/s5-omp$t
 done
+# baseline-diffpo-2threads/ (2026-12-24, commit 31877db): the Diffusion Policy baseline on the same 8 mm
+# demonstrations as one training on both cores (two threads, nothing beside it), RAVEN's two-thread setting:
+mkdir -p runs/baseline-diffpo-2threads && ln -sfn ../data-n8 runs/baseline-diffpo-2threads/data
+OMP_NUM_THREADS=2 python examples/raven/experiment.py --tasks NutAssemblySquare --demos 50 --policies diffpo \
+  --conditions nominal --train-minutes 45 --batch-size 32 --eval-episodes 50 --workers 2 --jobs 1 --videos 1 \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/baseline-diffpo-2threads
+# and the first 6 episodes of noise-8mm-2threads-seed2/'s evaluation at both limits, two workers (worker 1 runs
+# 100001, 100003, 100005: the 400-step evaluation's history of 100005); 100005 solved at step 143 at both:
+for m in 320 400; do
+  python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 6 --seed 100000 --workers 2 \
+    --videos 0 --max-steps $m --out /tmp/hist-$m
+done
