@@ -326,8 +326,7 @@ def test_experiment_reuses_an_evaluation_only_when_it_is_the_one_it_would_run(tm
     with pytest.raises(ValueError, match=r"evaluated with episodes=50 \(asked for 20\)"):
         exp.evaluate(run_dir, cell)
     with pytest.raises(ValueError, match=r"max_steps=320 \(asked for 400\).*--out"):
-        exp.check_reused_eval(run_dir / "eval-NutAssemblySquare-nominal",
-                              experiment.Cell("NutAssemblySquare", 2, "raven", "nominal"))
+        exp.check_reused_eval(run_dir / "eval-NutAssemblySquare-nominal", cell)
 
 
 @pytest.mark.parametrize("argv, message", [
