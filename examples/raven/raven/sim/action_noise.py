@@ -94,6 +94,18 @@ class ActionNoiseProcess:
             self.pos[arm] = a * self.pos[arm] + b * self.rng.normal(0.0, self.noise.pos_std, 3)
             self.rot[arm] = a * self.rot[arm] + b * self.rng.normal(0.0, self.noise.rot_std, 3)
 
+    def offset(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
+        """The offset :meth:`perturb` applied to ``arm``'s target at its last call: ``(dpos (3,), dR (3, 3))``,
+        the executed target being ``(pos + dpos, dR @ R)``.
+
+        Raises:
+            KeyError: naming an arm the process was not made for.
+        """
+        if arm not in self.pos:
+            raise KeyError(f"arm {arm!r} has no noise process (arms {self.arms})")
+        dR = so3_exp(torch.as_tensor(self.rot[arm], dtype=torch.float64)).numpy()
+        return self.pos[arm].copy(), dR
+
     def perturb(self, action: Mapping[str, Mapping[str, Any]]) -> dict[str, dict[str, np.ndarray]]:
         """The executed copy of ``action``: each arm's target moved by its offsets (advanced first, except at the
         episode's first step); the gripper and any other entry unchanged. ``action`` itself is not modified.
@@ -111,7 +123,7 @@ class ActionNoiseProcess:
             new = {k: np.array(v, copy=True) for k, v in act.items()}
             new["target_pos"] = np.asarray(act["target_pos"], dtype=np.float64) + self.pos[arm]
             q = torch.as_tensor(np.asarray(act["target_quat_wxyz"], dtype=np.float64))
-            R = so3_exp(torch.as_tensor(self.rot[arm])) @ quat_wxyz_to_matrix(q)
+            R = so3_exp(torch.as_tensor(self.rot[arm], dtype=torch.float64)) @ quat_wxyz_to_matrix(q)
             new["target_quat_wxyz"] = matrix_to_quat_wxyz(R).numpy()
             out[arm] = new
         return out

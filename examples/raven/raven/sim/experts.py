@@ -59,8 +59,10 @@ class Phase:
         gripper: gripper command per arm (``{arm: -1 | +1}``) or one value for all.
         speed: setpoint speed in m per step.
         turn_speed: setpoint rotation speed in rad per step (default ``speed * 10``).
-        pos_tol: position tolerance (m) of the end effector at the goal.
-        rot_tol: rotation tolerance (rad).
+        pos_tol: position tolerance (m) of the end effector at the goal as executed: the goal itself, or, while
+            the executed actions are disturbed (:attr:`Expert.disturbance`), the goal moved by the disturbance,
+            the target the arm is actually tracking.
+        rot_tol: rotation tolerance (rad), likewise.
         min_steps: the phase lasts at least this many steps (gripper closing, settling).
         max_steps: the phase ends after this many steps even if the tolerance is not met.
         track: re-evaluate the goal at every step.
@@ -103,6 +105,15 @@ class Expert:
     Args:
         env: the environment of one of :attr:`tasks`.
         seed: seed of the per-episode variation (``reset(seed)`` reseeds it).
+
+    Attributes:
+        disturbance: ``None``, or the disturbance of the executed actions (DART, an
+            :class:`raven.sim.action_noise.ActionNoiseProcess`; anything with ``offset(arm) -> (dpos (3,),
+            dR (3, 3))``, the offset of the target last executed), set by :func:`run_episode`. A phase's arrival
+            check then measures the arm against its goal as executed: an arm that has settled on its disturbed
+            target has arrived, as it would without the disturbance. Measured against the undisturbed goal, an arm
+            disturbed by about the tolerance rarely arrives, and the expert waits at every waypoint until the
+            phase's ``max_steps``: a wait whose end the recorded observations cannot show.
     """
 
     #: task names the expert solves
@@ -126,6 +137,7 @@ class Expert:
         self._goal: dict[str, Pose] = {}
         self._cmd: dict[str, Pose] = {}
         self._arms: dict[str, _ArmInfo] = {}
+        self.disturbance: Any = None
 
     # ------------------------------------------------------------------ state helpers
     @property
@@ -320,10 +332,18 @@ class Expert:
             cpos, crot = self._cmd[arm]
             if np.linalg.norm(cpos - gpos) > 1e-6 or _angle(crot, grot) > 1e-6:
                 return
+            gpos, grot = self._executed(arm, gpos, grot)
             pos, rot = self.eef(arm)
             if np.linalg.norm(pos - gpos) > phase.pos_tol or _angle(rot, grot) > phase.rot_tol:
                 return
         self._next_phase(phase)
+
+    def _executed(self, arm: str, pos: np.ndarray, rot: np.ndarray) -> Pose:
+        """The pose ``(pos, rot)`` as the environment executes it: moved by :attr:`disturbance`'s last offset."""
+        if self.disturbance is None:
+            return pos, rot
+        dpos, dR = self.disturbance.offset(arm)
+        return pos + dpos, dR @ rot
 
 
 def _angle(R1: np.ndarray, R2: np.ndarray) -> float:
@@ -707,6 +727,7 @@ def run_episode(
     if action_noise is not None and action_noise.active:
         # its own stream (seed, 1): the expert's variation (seed) stays what it is without noise
         noise = action_noise.process(np.random.default_rng([int(seed), 1]), env.robot_names)
+    expert.disturbance = noise  # the arrival checks measure the arm against its target as executed
     if record:
         result.observations.append(obs)
     after = 0
