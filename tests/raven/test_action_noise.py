@@ -111,3 +111,19 @@ def test_parse_action_noise():
         parse_action_noise("pos_std=abc")
     with pytest.raises(ValueError, match="pos_std"):
         parse_action_noise("pos_std=-1")
+
+
+def test_offset_is_what_the_last_perturb_applied():
+    rng = np.random.default_rng(3)
+    process = ActionNoise(pos_std=0.01, rot_std=0.1).process(np.random.default_rng(4), ["robot0"])
+    for _ in range(3):  # the first call and later ones (which advance the process first)
+        action = _action(rng)
+        out = process.perturb(action)
+        dpos, dR = process.offset("robot0")
+        np.testing.assert_allclose(out["robot0"]["target_pos"], action["robot0"]["target_pos"] + dpos, atol=1e-15)
+        R = quat_wxyz_to_matrix(torch.as_tensor(action["robot0"]["target_quat_wxyz"])).numpy()
+        executed = quat_wxyz_to_matrix(torch.as_tensor(out["robot0"]["target_quat_wxyz"])).numpy()
+        np.testing.assert_allclose(executed, dR @ R, atol=1e-12)
+        np.testing.assert_allclose(dR @ dR.T, np.eye(3), atol=1e-12)
+    with pytest.raises(KeyError, match="'robot1'"):
+        process.offset("robot1")

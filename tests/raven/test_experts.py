@@ -129,3 +129,61 @@ def test_run_episode_with_action_noise_executes_a_disturbed_copy_and_records_the
                    for a, r in zip(again[:n], recorded[:n])) > 1e-4
     finally:
         env.close()
+
+
+class _ConstantDisturbance:
+    """A fixed offset of every executed target (default 2.5 cm along x, beyond the first waypoint's 1 cm
+    position tolerance)."""
+
+    def __init__(self, dx: float = 0.025) -> None:
+        self.dpos = np.array([dx, 0.0, 0.0])
+
+    def offset(self, arm):
+        return self.dpos.copy(), np.eye(3)
+
+    def perturb(self, action):
+        return {arm: {**a, "target_pos": a["target_pos"] + self.dpos} for arm, a in action.items()}
+
+
+def _first_phase_steps(env, seed, disturbance, aware):
+    """Steps the Lift expert spends in its first phase ("above" the cube, up to 80 steps) while the environment
+    executes ``disturbance``'s targets; the expert is told of the disturbance only if ``aware``."""
+    env.reset(seed=seed)
+    expert = make_expert(env, seed=seed)
+    expert.reset(seed=seed)
+    expert.disturbance = disturbance if aware else None
+    first, steps = expert.phase_name, 0
+    while expert.phase_name == first:
+        env.step(disturbance.perturb(expert.act()))
+        steps += 1
+    return steps
+
+
+def test_a_disturbed_arm_arrives_when_it_settles_on_its_target_as_executed():
+    """DART: with the disturbance known (``Expert.disturbance``, set by ``run_episode``), a waypoint is reached when
+    the arm settles on its disturbed target, about when it would without the disturbance; unaware, the expert waits
+    at a waypoint it cannot reach within tolerance until the phase's ``max_steps``."""
+    env = make("Lift", render=False)
+    try:
+        clean = _first_phase_steps(env, 3, _ConstantDisturbance(0.0), aware=False)
+        aware = _first_phase_steps(env, 3, _ConstantDisturbance(), aware=True)
+        unaware = _first_phase_steps(env, 3, _ConstantDisturbance(), aware=False)
+    finally:
+        env.close()
+    assert clean < 40
+    assert unaware == 80  # 2.5 cm from its goal at best: it times out
+    assert abs(aware - clean) <= 5, (aware, clean)
+
+
+def test_run_episode_tells_the_expert_of_its_disturbance_and_forgets_it_after():
+    from raven.sim.action_noise import ActionNoise, ActionNoiseProcess
+
+    env = make("Lift", render=False)
+    try:
+        expert = make_expert(env, seed=5)
+        run_episode(env, 5, max_steps=3, expert=expert, action_noise=ActionNoise(pos_std=0.004))
+        assert isinstance(expert.disturbance, ActionNoiseProcess)
+        run_episode(env, 5, max_steps=3, expert=expert)
+        assert expert.disturbance is None
+    finally:
+        env.close()
