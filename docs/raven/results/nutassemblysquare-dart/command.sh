@@ -128,3 +128,18 @@ for m in 320 400; do
   python examples/raven/eval.py --checkpoint $R --task NutAssemblySquare --episodes 6 --seed 100000 --workers 2 \
     --videos 0 --max-steps $m --out /tmp/hist-$m
 done
+# expert-arrives-2threads/ (2026-12-24, commit 0cfba32): the 8 mm demonstrations collected again with the expert's
+# arrival checks measured against the disturbed target (raven.sim.experts.Expert.disturbance; docs/raven/robosuite.rst),
+# the same 50 seeds (8 of 58 expert episodes failed: [6, 16, 19, 21, 22, 28, 30, 50]), then the two-thread command
+# as it is, alone on both cores:
+python examples/raven/collect.py --task NutAssemblySquare --episodes 50 --out runs/data-n8e/NutAssemblySquare \
+  --workers 2 --seed 0 --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10
+mkdir -p runs/expert-arrives-2threads && ln -sfn ../data-n8e runs/expert-arrives-2threads/data
+OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 --conditions nominal world-frame \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --out runs/expert-arrives-2threads
+# the expert's phases, seed by seed (30 seeds at 8 mm, 20 undisturbed; no rendering), at 8d0a281 (before: the parent
+# of 0cfba32) and at 0cfba32 (after; the undisturbed lines are the same at both):
+PYTHONPATH=examples/raven python docs/raven/results/nutassemblysquare-dart/expert_phases.py 0 30 0.008 0.05 \
+  > docs/raven/results/nutassemblysquare-dart/expert-phases-8mm-after.txt   # -before.txt at 8d0a281
+PYTHONPATH=examples/raven python docs/raven/results/nutassemblysquare-dart/expert_phases.py 0 20 \
+  > docs/raven/results/nutassemblysquare-dart/expert-phases-undisturbed.txt
