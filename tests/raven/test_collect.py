@@ -215,3 +215,30 @@ def test_collect_with_action_noise_records_it_and_refuses_to_mix_it(tmp_path):
                 action_noise=ActionNoise(pos_std=0.008))
     with pytest.raises(TypeError, match="action_noise"):
         collect("Lift", 2, tmp_path / "other", workers=0, height=H, width=W, progress=False, action_noise={"pos_std": 1})
+
+
+def test_a_disturbed_dataset_records_how_its_expert_arrives_and_an_older_one_is_not_appended_to(tmp_path):
+    import json
+
+    from raven.sim.action_noise import ActionNoise
+    from raven.sim.collect import EXPERT_ARRIVAL
+
+    noise = ActionNoise(pos_std=0.004, rot_std=0.03, correlation_steps=10)
+    out = tmp_path / "lift-noise"
+    collect("Lift", 1, out, workers=0, height=H, width=W, seed=3, progress=False, action_noise=noise)
+    meta_path = out / "meta.json"
+    meta = json.loads(meta_path.read_text())
+    assert meta["metadata"]["expert_arrival"] == EXPERT_ARRIVAL
+    with EpisodeDataset(out) as ds:
+        assert ds.episode_metadata(0)["expert_arrival"] == EXPERT_ARRIVAL
+    # the same collection resumes (the seed is there: nothing to do)
+    assert collect("Lift", 1, out, workers=0, height=H, width=W, seed=3, progress=False, action_noise=noise).written == 0
+    # a disturbed dataset from before (no expert_arrival) is not appended to, and the error names out
+    del meta["metadata"]["expert_arrival"]
+    meta_path.write_text(json.dumps(meta))
+    with pytest.raises(ValueError, match="out: .*undisturbed goal"):
+        collect("Lift", 2, out, workers=0, height=H, width=W, seed=3, progress=False, action_noise=noise)
+    # undisturbed datasets carry no such entry
+    clean = tmp_path / "lift"
+    collect("Lift", 1, clean, workers=0, height=H, width=W, seed=3, progress=False)
+    assert "expert_arrival" not in json.loads((clean / "meta.json").read_text())["metadata"]

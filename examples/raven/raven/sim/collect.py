@@ -24,9 +24,14 @@ from pathlib import Path
 from typing import Any
 
 from raven.sim.action_noise import ActionNoise  # numpy and torch only
+
+#: how the expert of a disturbed collection decides it has arrived (``metadata["expert_arrival"]`` of the dataset and
+#: of each episode): against the disturbed target the arm tracks (:attr:`raven.sim.experts.Expert.disturbance`).
+#: Disturbed datasets without it were collected by an expert that waited out each phase it could not reach.
+EXPERT_ARRIVAL = "executed target"
 from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
 
-__all__ = ["CollectResult", "EpisodeOutcome", "collect", "existing_seeds"]
+__all__ = ["EXPERT_ARRIVAL", "CollectResult", "EpisodeOutcome", "collect", "existing_seeds"]
 
 
 @dataclass
@@ -190,6 +195,8 @@ def _run_claimed(env: Any, writer: Any, config: dict[str, Any], seed: int, start
         "episode_key": seed_key(seed),
         "action_noise": config.get("action_noise"),
     }
+    if config.get("action_noise"):
+        metadata["expert_arrival"] = EXPERT_ARRIVAL
     if render_retries:
         metadata["render_retries"] = int(render_retries)
     rec = writer.record_episode(metadata)
@@ -259,6 +266,11 @@ def _check_existing(out: Path, task: str, cameras: Sequence[str], height: int, w
     have_noise = (meta.get("metadata") or {}).get("action_noise")
     if have_noise != action_noise:
         raise ValueError(f"action_noise: {str(out)!r} was collected with action noise {have_noise}, got {action_noise}")
+    if action_noise and (meta.get("metadata") or {}).get("expert_arrival") != EXPERT_ARRIVAL:
+        raise ValueError(
+            f"out: {str(out)!r} was collected with action noise by an expert that measured its arrival against the "
+            "undisturbed goal (before 2026-12-24), so its episodes wait out the phases the disturbed arm cannot "
+            "reach; the current expert's would not. Appending would mix the two: collect into a new directory")
 
 
 def collect(
@@ -354,6 +366,7 @@ def collect(
                 "image_size": [height, width],
                 "viewpoint_perturbation": bool(viewpoint),
                 "action_noise": noise_dict,
+                **({"expert_arrival": EXPERT_ARRIVAL} if noise_dict else {}),
             },
         ),
         compression=compression,
