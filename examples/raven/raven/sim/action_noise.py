@@ -123,7 +123,7 @@ class ActionNoiseProcess:
             new = {k: np.array(v, copy=True) for k, v in act.items()}
             new["target_pos"] = np.asarray(act["target_pos"], dtype=np.float64) + self.pos[arm]
             q = torch.as_tensor(np.asarray(act["target_quat_wxyz"], dtype=np.float64))
-            R = so3_exp(torch.as_tensor(self.rot[arm], dtype=torch.float64)) @ quat_wxyz_to_matrix(q)
+            R = so3_exp(torch.as_tensor(self.rot[arm])) @ quat_wxyz_to_matrix(q)
             new["target_quat_wxyz"] = matrix_to_quat_wxyz(R).numpy()
             out[arm] = new
         return out

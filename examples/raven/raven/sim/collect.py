@@ -24,14 +24,14 @@ from pathlib import Path
 from typing import Any
 
 from raven.sim.action_noise import ActionNoise  # numpy and torch only
+from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
+
+__all__ = ["EXPERT_ARRIVAL", "CollectResult", "EpisodeOutcome", "collect", "existing_seeds"]
 
 #: how the expert of a disturbed collection decides it has arrived (``metadata["expert_arrival"]`` of the dataset and
 #: of each episode): against the disturbed target the arm tracks (:attr:`raven.sim.experts.Expert.disturbance`).
 #: Disturbed datasets without it were collected by an expert that waited out each phase it could not reach.
 EXPERT_ARRIVAL = "executed target"
-from raven.sim.cameras import run_with_render_retries  # numpy only: importing it does not import robosuite
-
-__all__ = ["EXPERT_ARRIVAL", "CollectResult", "EpisodeOutcome", "collect", "existing_seeds"]
 
 
 @dataclass
