@@ -143,3 +143,9 @@ PYTHONPATH=examples/raven python docs/raven/results/nutassemblysquare-dart/exper
   > docs/raven/results/nutassemblysquare-dart/expert-phases-8mm-after.txt   # -before.txt at 8d0a281
 PYTHONPATH=examples/raven python docs/raven/results/nutassemblysquare-dart/expert_phases.py 0 20 \
   > docs/raven/results/nutassemblysquare-dart/expert-phases-undisturbed.txt
+# expert-arrives-2threads-seed1/ (the same day, commit 0cfba32): the same command with a second training seed
+# (train.seed=1), alone on both cores, its evaluations beside the test suite:
+mkdir -p runs/expert-arrives-2threads-seed1 && ln -sfn ../data-n8e runs/expert-arrives-2threads-seed1/data
+OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 --conditions nominal world-frame \
+  --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:train.seed=1 \
+  --out runs/expert-arrives-2threads-seed1
