@@ -95,8 +95,8 @@ class ActionNoiseProcess:
             self.rot[arm] = a * self.rot[arm] + b * self.rng.normal(0.0, self.noise.rot_std, 3)
 
     def offset(self, arm: str) -> tuple[np.ndarray, np.ndarray]:
-        """The offset :meth:`perturb` applied to ``arm``'s target at its last call: ``(dpos (3,), dR (3, 3))``,
-        the executed target being ``(pos + dpos, dR @ R)``.
+        """The offset :meth:`perturb` applied to ``arm``'s target at its last call (and applies, through this
+        method): ``(dpos (3,), dR (3, 3))``, the executed target being ``(pos + dpos, dR @ R)``.
 
         Raises:
             KeyError: naming an arm the process was not made for.
@@ -120,10 +120,11 @@ class ActionNoiseProcess:
         for arm, act in action.items():
             if arm not in self.pos:
                 raise KeyError(f"action: arm {arm!r} has no noise process (arms {self.arms})")
+            dpos, dR = self.offset(arm)
             new = {k: np.array(v, copy=True) for k, v in act.items()}
-            new["target_pos"] = np.asarray(act["target_pos"], dtype=np.float64) + self.pos[arm]
+            new["target_pos"] = np.asarray(act["target_pos"], dtype=np.float64) + dpos
             q = torch.as_tensor(np.asarray(act["target_quat_wxyz"], dtype=np.float64))
-            R = so3_exp(torch.as_tensor(self.rot[arm])) @ quat_wxyz_to_matrix(q)
+            R = torch.as_tensor(dR) @ quat_wxyz_to_matrix(q)
             new["target_quat_wxyz"] = matrix_to_quat_wxyz(R).numpy()
             out[arm] = new
         return out

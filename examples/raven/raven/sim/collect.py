@@ -34,6 +34,15 @@ __all__ = ["EXPERT_ARRIVAL", "CollectResult", "EpisodeOutcome", "collect", "exis
 EXPERT_ARRIVAL = "executed target"
 
 
+
+def _disturbance_metadata(action_noise: dict[str, float] | None) -> dict[str, Any]:
+    """The metadata entries of the disturbance (the dataset's and each episode's): ``action_noise``, and with a
+    disturbance how its expert arrives (:data:`EXPERT_ARRIVAL`)."""
+    if not action_noise:
+        return {"action_noise": action_noise}
+    return {"action_noise": action_noise, "expert_arrival": EXPERT_ARRIVAL}
+
+
 @dataclass
 class EpisodeOutcome:
     """What one worker reports for one seed."""
@@ -193,10 +202,8 @@ def _run_claimed(env: Any, writer: Any, config: dict[str, Any], seed: int, start
         "horizon": env.horizon,
         "viewpoint": viewpoint,
         "episode_key": seed_key(seed),
-        "action_noise": config.get("action_noise"),
+        **_disturbance_metadata(config.get("action_noise")),
     }
-    if config.get("action_noise"):
-        metadata["expert_arrival"] = EXPERT_ARRIVAL
     if render_retries:
         metadata["render_retries"] = int(render_retries)
     rec = writer.record_episode(metadata)
@@ -365,8 +372,7 @@ def collect(
                 "control_mode": control_mode,
                 "image_size": [height, width],
                 "viewpoint_perturbation": bool(viewpoint),
-                "action_noise": noise_dict,
-                **({"expert_arrival": EXPERT_ARRIVAL} if noise_dict else {}),
+                **_disturbance_metadata(noise_dict),
             },
         ),
         compression=compression,
