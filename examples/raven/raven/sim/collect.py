@@ -34,7 +34,6 @@ __all__ = ["EXPERT_ARRIVAL", "CollectResult", "EpisodeOutcome", "collect", "exis
 EXPERT_ARRIVAL = "executed target"
 
 
-
 def _disturbance_metadata(action_noise: dict[str, float] | None) -> dict[str, Any]:
     """The metadata entries of the disturbance (the dataset's and each episode's): ``action_noise``, and with a
     disturbance how its expert arrives (:data:`EXPERT_ARRIVAL`)."""
