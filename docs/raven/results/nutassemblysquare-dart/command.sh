@@ -151,13 +151,13 @@ OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 --cond
   --out runs/expert-arrives-2threads-seed1
 # expert-arrives-2threads-seed2/ (2026-12-24, commit 7426c57, on a fresh machine): the new demonstrations collected
 # again with the command above (the same 8 failed seeds and 9996 frames; the dataset digest differs from the first
-# collection's, bba53ef79681a995 -> 5b7d6e6eda1e19d3, because since f0f632e every episode file also records the
+# collection's, bba53ef79681a995 -> 5b7d6e6eda1e19d3, because since ce81da6 every episode file also records the
 # expert's arrival rule), then the same command with a third training seed (train.seed=2), alone on both cores:
 mkdir -p runs/expert-arrives-2threads-seed2 && ln -sfn ../data-n8e runs/expert-arrives-2threads-seed2/data
 OMP_NUM_THREADS=2 python examples/raven/experiment.py $common --workers 2 --conditions nominal world-frame \
   --action-noise pos_std=0.008,rot_std=0.05,correlation_steps=10 --policy-set raven:train.seed=2 \
   --out runs/expert-arrives-2threads-seed2
-# baselines-new-expert/: the bc floor (batch 64) and the Diffusion Policy baseline on the same new demonstrations,
+# baselines-new-expert/ (the same day, commit 7426c57): the bc floor (batch 64) and the Diffusion Policy baseline on the same new demonstrations,
 # 45 minutes each, both trainings at once, one thread each, as baselines-8mm/ on the old ones:
 mkdir -p runs/baselines-new-expert && ln -sfn ../data-n8e runs/baselines-new-expert/data
 OMP_NUM_THREADS=1 python examples/raven/experiment.py --tasks NutAssemblySquare --demos 50 --policies bc diffpo \
